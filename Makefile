@@ -1,0 +1,43 @@
+# Two promises (README): `make demo` and `make test` work on a fresh machine.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+TSTAMP  := $(VENV)/.installed-test
+BSTAMP  := $(VENV)/.installed-bench
+# glibc would otherwise hand >32 MB tensors back to the OS on every free (notes/IK_SPEED.md)
+export MALLOC_MMAP_MAX_ := 0
+export MALLOC_TRIM_THRESHOLD_ := 100000000000
+
+.PHONY: demo test bench samples clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e .
+	touch $@
+
+$(TSTAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@ $(STAMP)
+
+$(BSTAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[test,bench]'
+	touch $@ $(TSTAMP) $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/mocap run data_samples --out out
+
+test: $(TSTAMP)
+	$(BIN)/python -m pytest -q tests
+
+bench: $(BSTAMP)
+	$(BIN)/python -m benchmarks
+
+samples: $(STAMP)
+	$(BIN)/python -m pipeline.synth --archive data_samples --seed 20261213
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

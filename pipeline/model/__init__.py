@@ -1,0 +1,1 @@
+"""Kinematic models: definition (spec), loaders (.toml/.jnt/.osim), compiled batched maths."""

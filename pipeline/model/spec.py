@@ -1,0 +1,378 @@
+"""Kinematic model definition: frozen dataclasses, one representation for every source.
+
+Loaders (``toml.py``, ``jnt.py``, ``osim.py``) all build a :class:`Model`; the
+maths works on its compiled form (``compile.py``).  Units inside a ``Model`` are
+**metres and radians** throughout; loaders convert degrees on the way in.
+
+Joint semantics
+---------------
+A joint places its child segment in its parent segment::
+
+    X_parent<-child = X_parent_offset * T_1(v_1) * ... * T_n(v_n) * inverse(X_child_offset)
+
+where each elementary transform ``T_k`` is a rotation by ``v_k`` radians about
+the unit ``axis`` or a translation by ``v_k`` metres along it, **expressed in the
+current moving frame** (body-fixed, applied left to right).  This covers:
+
+* OpenSim CustomJoint: three translations (in the parent joint frame F), then
+  rotation1..3 -- ``T = [tx, ty, tz, r1, r2, r3]`` (FORMATS.md §5.3);
+* SIMM ``order t r1 r2 r3`` and any permutation: each listed step in order
+  (SIMM_JNT.md §3.1: translation along the axes rotated by earlier rotations);
+* Pin (one rotation about z), Universal (x then y), Weld (no transform).
+
+Each value ``v_k`` is ``function(q[coordinate])`` where ``function`` is a
+:class:`Constant` (then ``coordinate`` is None), :class:`Linear`,
+:class:`Spline` (Forsythe-Malcolm-Moler cubic, SIMM "natural cubic" and OpenSim
+SimmSpline/NaturalCubicSpline) or :class:`PiecewiseLinear`.  ``fallbacks``
+name coordinates that drive the transform when ``coordinate`` is switched off
+for a subject (SIMM finger joints: only M1 present -> distal joints follow the
+proximal one).
+
+Scaling
+-------
+Per-segment scale factors ``s = (sx, sy, sz)`` scale: marker offsets on the
+segment; the translation of the parent-side offset frame by the parent's ``s``
+and of the child-side one by the child's ``s`` (element-wise); and every
+translation transform that is not a bare coordinate (identity function) by
+``|axis| . s_parent`` -- OpenSim's SpatialTransform::scale rule.  Segments in
+one ``scale_group`` share a factor (SIMM ``gait_scale REF``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Literal, Mapping, Sequence
+
+__all__ = [
+    "Constant",
+    "Linear",
+    "Spline",
+    "PiecewiseLinear",
+    "Function",
+    "Frame",
+    "Transform",
+    "Joint",
+    "Coordinate",
+    "Marker",
+    "Segment",
+    "ScaleGroup",
+    "Model",
+    "NameIndex",
+]
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+IDENTITY3: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+# --------------------------------------------------------------------- functions
+@dataclass(frozen=True)
+class Constant:
+    """f(x) = value."""
+
+    value: float = 0.0
+
+
+@dataclass(frozen=True)
+class Linear:
+    """f(x) = slope * x + intercept (OpenSim LinearFunction ``a b``)."""
+
+    slope: float = 1.0
+    intercept: float = 0.0
+
+    @property
+    def is_identity(self) -> bool:
+        return self.slope == 1.0 and self.intercept == 0.0
+
+
+@dataclass(frozen=True)
+class Spline:
+    """Cubic spline through knots ``(x_i, y_i)``, Forsythe-Malcolm-Moler end conditions.
+
+    Linear extrapolation with the end slopes outside ``[x_0, x_n]``; 2 knots give
+    a straight line, 3 a parabola (SIMM_JNT.md §2.6).  ``x`` strictly increasing.
+    """
+
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.x) != len(self.y) or len(self.x) < 2:
+            raise ValueError("spline needs >= 2 knots and as many x as y")
+        if any(b <= a for a, b in zip(self.x, self.x[1:])):
+            raise ValueError("spline x must be strictly increasing")
+
+
+@dataclass(frozen=True)
+class PiecewiseLinear:
+    """Straight segments between knots, extrapolated with the first/last slope."""
+
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.x) != len(self.y) or len(self.x) < 2:
+            raise ValueError("piecewise-linear function needs >= 2 knots")
+        if any(b <= a for a, b in zip(self.x, self.x[1:])):
+            raise ValueError("piecewise-linear x must be strictly increasing")
+
+
+Function = Constant | Linear | Spline | PiecewiseLinear
+
+
+def scale_function(f: Function, *, x: float = 1.0, y: float = 1.0) -> Function:
+    """``g(u) = y * f(u / x)``: re-express a function in other input/output units.
+
+    Loaders use it to turn degree-based SIMM/OpenSim functions into radians
+    (``x = y = pi/180``) and ``Multiplier`` functions into plain ones (``y = s``).
+    Splines are invariant under this affine change of variables.
+    """
+    if isinstance(f, Constant):
+        return Constant(f.value * y)
+    if isinstance(f, Linear):
+        return Linear(f.slope * y / x, f.intercept * y)
+    cls = type(f)
+    return cls(tuple(v * x for v in f.x), tuple(v * y for v in f.y))
+
+
+# ------------------------------------------------------------------------ frames
+@dataclass(frozen=True)
+class Frame:
+    """A fixed rigid offset: ``p_outer = rotation @ p_inner + translation``."""
+
+    translation: Vec3 = (0.0, 0.0, 0.0)
+    rotation: Mat3 = IDENTITY3
+
+    @staticmethod
+    def from_xyz_euler(translation: Sequence[float], angles: Sequence[float]) -> "Frame":
+        """Body-fixed X-Y-Z Euler angles in radians, R = Rx(a) Ry(b) Rz(c) (OpenSim)."""
+        a, b, c = (float(v) for v in angles)
+        ca, sa, cb, sb, cc, sc = (math.cos(a), math.sin(a), math.cos(b),
+                                  math.sin(b), math.cos(c), math.sin(c))
+        rx = ((1, 0, 0), (0, ca, -sa), (0, sa, ca))
+        ry = ((cb, 0, sb), (0, 1, 0), (-sb, 0, cb))
+        rz = ((cc, -sc, 0), (sc, cc, 0), (0, 0, 1))
+        r = _matmul(_matmul(rx, ry), rz)
+        return Frame(tuple(float(v) for v in translation), r)  # type: ignore[arg-type]
+
+    @property
+    def is_identity(self) -> bool:
+        return self.translation == (0.0, 0.0, 0.0) and self.rotation == IDENTITY3
+
+
+def _matmul(a, b) -> Mat3:
+    return tuple(  # type: ignore[return-value]
+        tuple(float(sum(a[i][k] * b[k][j] for k in range(3))) for j in range(3))
+        for i in range(3)
+    )
+
+
+# ----------------------------------------------------------------- model pieces
+@dataclass(frozen=True)
+class Transform:
+    """One elementary step of a joint, in the current moving frame.
+
+    ``value = function(q[coordinate])`` (radians for rotations, metres for
+    translations); ``coordinate`` is None iff ``function`` is a Constant.
+    """
+
+    kind: Literal["rotation", "translation"]
+    axis: Vec3
+    function: Function = Constant(0.0)
+    coordinate: str | None = None
+    fallbacks: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("rotation", "translation"):
+            raise ValueError(f"transform kind must be rotation/translation, not {self.kind!r}")
+        n = math.sqrt(sum(v * v for v in self.axis))
+        if not n > 1e-12:
+            raise ValueError("transform axis must be non-zero")
+        if (self.coordinate is None) != isinstance(self.function, Constant):
+            raise ValueError("a transform has a coordinate iff its function is not Constant")
+
+    @property
+    def unit_axis(self) -> Vec3:
+        n = math.sqrt(sum(v * v for v in self.axis))
+        return tuple(v / n for v in self.axis)  # type: ignore[return-value]
+
+    @property
+    def is_dof(self) -> bool:
+        """True when the value is the coordinate itself (identity function)."""
+        return isinstance(self.function, Linear) and self.function.is_identity
+
+
+@dataclass(frozen=True)
+class Joint:
+    """Connects ``parent`` to ``child``; see the module docstring for the maths."""
+
+    name: str
+    parent: str
+    child: str
+    transforms: tuple[Transform, ...] = ()
+    parent_frame: Frame = Frame()
+    child_frame: Frame = Frame()
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """A generalized coordinate (radians for rotational, metres for translational)."""
+
+    name: str
+    kind: Literal["rotational", "translational"] = "rotational"
+    default: float = 0.0
+    range: tuple[float, float] = (-math.pi, math.pi)
+    clamped: bool = True
+    locked: bool = False
+    component: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("rotational", "translational"):
+            raise ValueError(f"coordinate kind must be rotational/translational, not {self.kind!r}")
+        if not self.range[0] <= self.range[1]:
+            raise ValueError(f"coordinate {self.name!r}: range min > max")
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A model marker: ``offset`` in metres in ``segment``'s frame."""
+
+    name: str
+    segment: str
+    offset: Vec3 = (0.0, 0.0, 0.0)
+    weight: float = 1.0
+    fixed: bool = False
+    keyword: str | None = None
+    component: str | None = None
+
+
+@dataclass(frozen=True)
+class ScaleGroup:
+    """A SIMM ``gait_scale`` reference: the unscaled size of one measured body part.
+
+    ``reference_size`` (x, y, z) in metres is compared with the subject's
+    measurement of the same part (``scale = measured / reference``).
+    """
+
+    name: str
+    reference_size: Vec3
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A rigid body. ``scale_group`` names the :class:`ScaleGroup` that scales it."""
+
+    name: str
+    scale_group: str | None = None
+    component: str | None = None
+    mass: float | None = None
+
+
+class NameIndex(Mapping[str, int]):
+    """Ordered, read-only name -> index map; unknown names raise with suggestions."""
+
+    def __init__(self, names: Iterable[str], what: str = "name") -> None:
+        self._names = tuple(names)
+        self._what = what
+        self._index = {n: i for i, n in enumerate(self._names)}
+        if len(self._index) != len(self._names):
+            dup = sorted({n for n in self._names if self._names.count(n) > 1})
+            raise ValueError(f"duplicate {what}s: {dup}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self._names
+
+    def __getitem__(self, name: str) -> int:
+        try:
+            return self._index[name]
+        except KeyError:
+            import difflib
+
+            near = difflib.get_close_matches(name, self._names, n=3)
+            hint = f"; did you mean {near}?" if near else ""
+            raise KeyError(f"unknown {self._what} {name!r}{hint}") from None
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __repr__(self) -> str:
+        return f"NameIndex({len(self)} {self._what}s)"
+
+
+@dataclass(frozen=True)
+class Model:
+    """A complete kinematic model.  Build with a loader, validate with :meth:`check`.
+
+    Collections are tuples in a fixed order; ``segments[0]`` is the root
+    (``ground``).  Joints are in topological order (parent before child), one
+    per non-root segment.
+    """
+
+    name: str
+    segments: tuple[Segment, ...]
+    joints: tuple[Joint, ...]
+    coordinates: tuple[Coordinate, ...]
+    markers: tuple[Marker, ...] = ()
+    scale_groups: tuple[ScaleGroup, ...] = ()
+    source: str | None = None
+    metadata: Mapping[str, object] = field(default_factory=dict)
+
+    # Name lookups, built lazily (frozen dataclass => cache via object.__setattr__)
+    def _idx(self, attr: str, what: str) -> NameIndex:
+        key = "_cache_" + attr
+        try:
+            return self.__dict__[key]
+        except KeyError:
+            ix = NameIndex((x.name for x in getattr(self, attr)), what)
+            object.__setattr__(self, key, ix)
+            return ix
+
+    @property
+    def segment_index(self) -> NameIndex:
+        return self._idx("segments", "segment")
+
+    @property
+    def coordinate_index(self) -> NameIndex:
+        return self._idx("coordinates", "coordinate")
+
+    @property
+    def marker_index(self) -> NameIndex:
+        return self._idx("markers", "marker")
+
+    @property
+    def joint_index(self) -> NameIndex:
+        return self._idx("joints", "joint")
+
+    def segment(self, name: str) -> Segment:
+        return self.segments[self.segment_index[name]]
+
+    def coordinate(self, name: str) -> Coordinate:
+        return self.coordinates[self.coordinate_index[name]]
+
+    def marker(self, name: str) -> Marker:
+        return self.markers[self.marker_index[name]]
+
+    def coupled_coordinates(self) -> dict[str, list[str]]:
+        """Coordinates that drive a transform through a non-identity function.
+
+        Returns ``{coordinate: ["joint.kind[k]", ...]}`` naming each coupled step.
+        """
+        out: dict[str, list[str]] = {}
+        for j in self.joints:
+            for k, t in enumerate(j.transforms):
+                if t.coordinate is not None and not t.is_dof:
+                    out.setdefault(t.coordinate, []).append(f"{j.name}.{t.kind}[{k}]")
+        return out
+
+    def check(self) -> "Model":
+        """Validate references and the tree; return self.  Raises ValueError."""
+        from .validate import check_model
+
+        check_model(self)
+        return self

@@ -1,0 +1,291 @@
+"""Our own model format: ``configs/models/*.toml`` -> :class:`~pipeline.model.spec.Model`.
+
+Layout (every key is checked; unknown keys are errors)::
+
+    [model]
+    name = "full_body"
+    angle_unit = "deg"            # "deg" or "rad": rotation values, ranges, defaults,
+                                  # joint-frame Euler angles, x of rotational couplings
+    description = "..."           # optional free text
+    root = "ground"               # optional, default "ground"
+
+    [scale_groups.PELVIS]         # SIMM gait_scale reference sizes (metres)
+    reference_size = [0.1844, 0.0922, 0.256]
+
+    [[segments]]
+    name = "pelvis"
+    scale_group = "PELVIS"        # optional
+    component = "pelvis"          # optional: which model part it belongs to
+    mass = 11.8                   # optional, kg
+
+    [[coordinates]]
+    name = "knee_flex_r"
+    kind = "rotational"           # or "translational" (metres)
+    default = 0.0
+    range = [-10, 120]
+    clamped = true                # optional, default true
+    locked = false                # optional, default false
+    component = "lower_body"      # optional
+
+    [functions.knee_tx_r]         # named coupling functions
+    type = "spline"               # spline | linear | piecewise_linear | constant
+    x = [0, 30, 60, 90, 120]      # knots; x in the coordinate's unit
+    y = [...]                     # y in the transform's unit (deg/rad or m)
+    # linear: slope = .., intercept = ..;  constant: value = ..
+
+    [[joints]]
+    name = "knee_r"
+    parent = "femur_r"
+    child = "tibia_r"
+    parent_frame = { translation = [0, -0.4, 0], rotation = [0, 0, 0] }   # optional
+    child_frame = { translation = [0, 0, 0] }                              # optional
+    transforms = [
+      { type = "translation", axis = [1, 0, 0], coordinate = "knee_flex_r", function = "knee_tx_r" },
+      { type = "rotation", axis = [0, 0, -1], coordinate = "knee_flex_r" },        # identity
+      { type = "rotation", axis = [0, 1, 0], value = 5.0 },                        # constant
+      { type = "rotation", axis = [0, 0, 1], coordinate = "pip2_r", fallbacks = ["mcp2_r"],
+        function = { type = "linear", slope = 1.0 } },                             # inline
+    ]
+
+    [[markers]]
+    name = "R.Knee"
+    segment = "femur_r"
+    offset = [0, -0.404, 0.05]
+    weight = 2.0                  # optional, default 1
+    fixed = false                 # optional, default false
+    component = "lower_body"      # optional
+
+Frame rotations are body-fixed X-Y-Z Euler angles (OpenSim's convention).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+from ..errors import ModelError
+from .spec import (
+    Constant,
+    Coordinate,
+    Frame,
+    Function,
+    Joint,
+    Linear,
+    Marker,
+    Model,
+    PiecewiseLinear,
+    ScaleGroup,
+    Segment,
+    Spline,
+    Transform,
+)
+from .validate import check_model
+
+__all__ = ["load_toml_model", "model_from_dict"]
+
+_TOP = {"model", "scale_groups", "segments", "coordinates", "functions", "joints", "markers"}
+_MODEL = {"name", "angle_unit", "description", "root", "metadata"}
+_SEG = {"name", "scale_group", "component", "mass"}
+_COORD = {"name", "kind", "default", "range", "clamped", "locked", "component"}
+_JOINT = {"name", "parent", "child", "parent_frame", "child_frame", "transforms"}
+_FRAME = {"translation", "rotation"}
+_TRANSFORM = {"type", "axis", "coordinate", "function", "value", "fallbacks"}
+_MARKER = {"name", "segment", "offset", "weight", "fixed", "component", "keyword"}
+
+
+class _Ctx:
+    def __init__(self, source: str | None) -> None:
+        self.source = source
+
+    def fail(self, where: str, msg: str, fix: str | None = None) -> ModelError:
+        return ModelError(f"{where}: {msg}", path=self.source, fix=fix)
+
+    def keys(self, where: str, table: Mapping[str, Any], allowed: set[str],
+             required: set[str] = frozenset()) -> None:
+        if not isinstance(table, Mapping):
+            raise self.fail(where, f"expected a table, got {type(table).__name__}")
+        unknown = set(table) - allowed
+        if unknown:
+            raise self.fail(where, f"unknown key(s) {sorted(unknown)}",
+                            fix=f"allowed keys: {sorted(allowed)}")
+        missing = set(required) - set(table)
+        if missing:
+            raise self.fail(where, f"missing key(s) {sorted(missing)}")
+
+    def num(self, where: str, v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.fail(where, f"expected a finite number, got {v!r}")
+        return float(v)
+
+    def vec(self, where: str, v: Any, n: int = 3) -> tuple[float, ...]:
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise self.fail(where, f"expected {n} numbers, got {v!r}")
+        return tuple(self.num(where, x) for x in v)
+
+    def nums(self, where: str, v: Any) -> tuple[float, ...]:
+        if not isinstance(v, (list, tuple)):
+            raise self.fail(where, f"expected a list of numbers, got {v!r}")
+        return tuple(self.num(where, x) for x in v)
+
+
+def load_toml_model(path: str | Path) -> Model:
+    """Read a model TOML file (see the module docstring for the layout)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ModelError(f"cannot read model file: {e.strerror}", path=p) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ModelError(f"invalid TOML: {e}", path=p,
+                         fix="check the line and column given in the message") from None
+    return model_from_dict(data, source=str(p))
+
+
+def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Model:
+    """Build and validate a :class:`Model` from the parsed TOML structure."""
+    cx = _Ctx(source)
+    cx.keys("top level", data, _TOP, {"model", "segments"})
+    head = data["model"]
+    cx.keys("[model]", head, _MODEL, {"name"})
+    unit = head.get("angle_unit", "deg")
+    if unit not in ("deg", "rad"):
+        raise cx.fail("[model].angle_unit", f"must be 'deg' or 'rad', not {unit!r}")
+    ang = math.pi / 180.0 if unit == "deg" else 1.0
+    root = head.get("root", "ground")
+
+    groups = []
+    for gname, g in (data.get("scale_groups") or {}).items():
+        cx.keys(f"[scale_groups.{gname}]", g, {"reference_size"}, {"reference_size"})
+        size = cx.vec(f"[scale_groups.{gname}].reference_size", g["reference_size"])
+        if min(size) <= 0:
+            raise cx.fail(f"[scale_groups.{gname}]", "reference sizes must be > 0")
+        groups.append(ScaleGroup(gname, size))  # type: ignore[arg-type]
+
+    segments = [Segment(root)]
+    for i, s in enumerate(data["segments"]):
+        w = f"segments[{i}]"
+        cx.keys(w, s, _SEG, {"name"})
+        if s["name"] == root:
+            raise cx.fail(w, f"the root segment {root!r} is implicit; do not list it")
+        segments.append(Segment(s["name"], s.get("scale_group"), s.get("component"),
+                                None if "mass" not in s else cx.num(w + ".mass", s["mass"])))
+
+    coords: list[Coordinate] = []
+    kinds: dict[str, str] = {}
+    for i, c in enumerate(data.get("coordinates", [])):
+        w = f"coordinates[{i}] ({c.get('name', '?')})"
+        cx.keys(w, c, _COORD, {"name"})
+        kind = c.get("kind", "rotational")
+        if kind not in ("rotational", "translational"):
+            raise cx.fail(w, f"kind must be rotational or translational, not {kind!r}")
+        f = ang if kind == "rotational" else 1.0
+        if "range" in c:
+            lo, hi = cx.vec(w + ".range", c["range"], 2)
+            rng = (lo * f, hi * f)
+        else:
+            rng = (-math.pi, math.pi) if kind == "rotational" else (-10.0, 10.0)
+        try:
+            coords.append(Coordinate(c["name"], kind, cx.num(w + ".default", c.get("default", 0.0)) * f,
+                                     (float(rng[0]), float(rng[1])), bool(c.get("clamped", True)),
+                                     bool(c.get("locked", False)), c.get("component")))
+        except ValueError as e:
+            raise cx.fail(w, str(e)) from None
+        kinds[c["name"]] = kind
+
+    named = dict(data.get("functions") or {})
+
+    def function(where: str, spec: Any, x_unit: float, y_unit: float) -> Function:
+        if isinstance(spec, str):
+            if spec not in named:
+                raise cx.fail(where, f"unknown function {spec!r}",
+                              fix="define it under [functions.NAME]")
+            where, spec = f"[functions.{spec}]", named[spec]
+        if not isinstance(spec, Mapping) or "type" not in spec:
+            raise cx.fail(where, "a function needs a 'type'")
+        t = spec["type"]
+        try:
+            if t == "linear":
+                cx.keys(where, spec, {"type", "slope", "intercept"})
+                return Linear(cx.num(where, spec.get("slope", 1.0)) * y_unit / x_unit,
+                              cx.num(where, spec.get("intercept", 0.0)) * y_unit)
+            if t == "constant":
+                cx.keys(where, spec, {"type", "value"}, {"value"})
+                return Constant(cx.num(where, spec["value"]) * y_unit)
+            if t in ("spline", "piecewise_linear"):
+                cx.keys(where, spec, {"type", "x", "y"}, {"x", "y"})
+                xs = tuple(v * x_unit for v in cx.nums(where + ".x", spec["x"]))
+                ys = tuple(v * y_unit for v in cx.nums(where + ".y", spec["y"]))
+                return (Spline if t == "spline" else PiecewiseLinear)(xs, ys)
+        except ValueError as e:
+            raise cx.fail(where, str(e)) from None
+        raise cx.fail(where, f"unknown function type {t!r}",
+                      fix="use spline, linear, piecewise_linear or constant")
+
+    def frame(where: str, spec: Any) -> Frame:
+        if spec is None:
+            return Frame()
+        cx.keys(where, spec, _FRAME)
+        tr = cx.vec(where + ".translation", spec.get("translation", [0, 0, 0]))
+        rot = cx.vec(where + ".rotation", spec.get("rotation", [0, 0, 0]))
+        return Frame.from_xyz_euler(tr, [v * ang for v in rot])
+
+    joints: list[Joint] = []
+    for i, j in enumerate(data.get("joints", [])):
+        w = f"joints[{i}] ({j.get('name', '?')})"
+        cx.keys(w, j, _JOINT, {"name", "parent", "child"})
+        steps = []
+        for k, t in enumerate(j.get("transforms", [])):
+            wt = f"{w}.transforms[{k}]"
+            cx.keys(wt, t, _TRANSFORM, {"type", "axis"})
+            kind = t["type"]
+            if kind not in ("rotation", "translation"):
+                raise cx.fail(wt, f"type must be rotation or translation, not {kind!r}")
+            y_unit = ang if kind == "rotation" else 1.0
+            axis = cx.vec(wt + ".axis", t["axis"])
+            coord = t.get("coordinate")
+            if coord is None:
+                if "function" in t or "fallbacks" in t:
+                    raise cx.fail(wt, "a function or fallbacks need a 'coordinate'")
+                fn: Function = Constant(cx.num(wt + ".value", t.get("value", 0.0)) * y_unit)
+            else:
+                if "value" in t:
+                    raise cx.fail(wt, "give either 'value' (constant) or 'coordinate', not both")
+                if coord not in kinds:
+                    raise cx.fail(wt, f"unknown coordinate {coord!r}",
+                                  fix="define it under [[coordinates]]")
+                x_unit = ang if kinds[coord] == "rotational" else 1.0
+                fn = (function(wt + ".function", t["function"], x_unit, y_unit) if "function" in t
+                      else Linear(y_unit / x_unit, 0.0))
+                if isinstance(fn, Constant):
+                    raise cx.fail(wt, "a constant function needs no coordinate; use 'value'")
+            fb = tuple(t.get("fallbacks", ()))
+            for name in fb:
+                if name not in kinds:
+                    raise cx.fail(wt, f"unknown fallback coordinate {name!r}")
+            if math.sqrt(sum(a * a for a in axis)) < 1e-12:
+                raise cx.fail(wt, "axis must be non-zero")
+            steps.append(Transform(kind, axis, fn, coord, fb))  # type: ignore[arg-type]
+        joints.append(Joint(j["name"], j["parent"], j["child"], tuple(steps),
+                            frame(w + ".parent_frame", j.get("parent_frame")),
+                            frame(w + ".child_frame", j.get("child_frame"))))
+
+    markers = []
+    for i, m in enumerate(data.get("markers", [])):
+        w = f"markers[{i}] ({m.get('name', '?')})"
+        cx.keys(w, m, _MARKER, {"name", "segment"})
+        markers.append(Marker(m["name"], m["segment"], cx.vec(w + ".offset", m.get("offset", [0, 0, 0])),
+                              cx.num(w + ".weight", m.get("weight", 1.0)), bool(m.get("fixed", False)),
+                              m.get("keyword"), m.get("component")))  # type: ignore[arg-type]
+
+    from .validate import order_joints
+
+    ordered = order_joints(joints, root, source=source)
+    model = Model(head["name"], tuple(segments), ordered, tuple(coords), tuple(markers),
+                  tuple(groups), source=source,
+                  metadata={"description": head.get("description", ""), **head.get("metadata", {})})
+    check_model(model)
+    return model
