@@ -218,7 +218,15 @@ class Joint:
 
 @dataclass(frozen=True)
 class Coordinate:
-    """A generalized coordinate (radians for rotational, metres for translational)."""
+    """A generalized coordinate (radians for rotational, metres for translational).
+
+    ``component`` names the model part it belongs to (``pelvis``, ``lower_body``,
+    ``upper_body``, ``head``, ``right_arm``, ``left_arm``, ``right_hand``,
+    ``left_hand``).  ``requires`` is an optional boolean expression over marker
+    keywords (``"RF2M1 & (RF2M2 | RF2M3)"``) that must hold in the static trial
+    for the coordinate to be free; otherwise it is locked at ``default`` and
+    transforms listing it fall back to their ``fallbacks`` (SIMM finger rules).
+    """
 
     name: str
     kind: Literal["rotational", "translational"] = "rotational"
@@ -227,6 +235,7 @@ class Coordinate:
     clamped: bool = True
     locked: bool = False
     component: str | None = None
+    requires: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("rotational", "translational"):

@@ -26,6 +26,7 @@ Layout (every key is checked; unknown keys are errors)::
     clamped = true                # optional, default true
     locked = false                # optional, default false
     component = "lower_body"      # optional
+    requires = "RF2M1 & (RF2M2 | RF2M3)"   # optional: keywords that switch it on
 
     [functions.knee_tx_r]         # named coupling functions
     type = "spline"               # spline | linear | piecewise_linear | constant
@@ -88,7 +89,7 @@ __all__ = ["load_toml_model", "model_from_dict"]
 _TOP = {"model", "scale_groups", "segments", "coordinates", "functions", "joints", "markers"}
 _MODEL = {"name", "angle_unit", "description", "root", "metadata"}
 _SEG = {"name", "scale_group", "component", "mass"}
-_COORD = {"name", "kind", "default", "range", "clamped", "locked", "component"}
+_COORD = {"name", "kind", "default", "range", "clamped", "locked", "component", "requires"}
 _JOINT = {"name", "parent", "child", "parent_frame", "child_frame", "transforms"}
 _FRAME = {"translation", "rotation"}
 _TRANSFORM = {"type", "axis", "coordinate", "function", "value", "fallbacks"}
@@ -191,7 +192,8 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
         try:
             coords.append(Coordinate(c["name"], kind, cx.num(w + ".default", c.get("default", 0.0)) * f,
                                      (float(rng[0]), float(rng[1])), bool(c.get("clamped", True)),
-                                     bool(c.get("locked", False)), c.get("component")))
+                                     bool(c.get("locked", False)), c.get("component"),
+                                     c.get("requires")))
         except ValueError as e:
             raise cx.fail(w, str(e)) from None
         kinds[c["name"]] = kind
