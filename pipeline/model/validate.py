@@ -91,10 +91,13 @@ def check_model(model: Model) -> None:
                         f"joint {j.name!r}: function references unknown coordinate {c!r}",
                         path=src, fix="define the coordinate or correct its name",
                     )
-    ordered = order_joints(model.joints, root, source=src)
-    if tuple(j.name for j in ordered) != tuple(j.name for j in model.joints):
-        raise ModelError("joints are not in parent-before-child order", path=src,
-                         fix="build the model with validate.order_joints")
+    order_joints(model.joints, root, source=src)  # tree errors: cycles, dangling parents
+    placed = {root}
+    for j in model.joints:
+        if j.parent not in placed:
+            raise ModelError(f"joint {j.name!r} comes before the joint of its parent {j.parent!r}",
+                             path=src, fix="build the model with validate.order_joints")
+        placed.add(j.child)
     if len(model.joints) != len(model.segments) - 1:
         missing = set(seg_ix) - {j.child for j in model.joints} - {root}
         raise ModelError(f"segments without a parent joint: {sorted(missing)}", path=src,

@@ -1,0 +1,249 @@
+"""Compile a :class:`~pipeline.model.spec.Model` into flat tensors for batched kinematics.
+
+Names are resolved to indices here, once.  The compiled form describes:
+
+* the tree as **levels**: joints grouped by depth, so world poses are
+  composed level by level (tree depth batched ops instead of one per joint);
+* every elementary joint step ``k`` (K of them) with its joint, slot within
+  the joint, kind, unit axis, driving coordinate, fallbacks and function;
+* per joint the fixed parent-side and child-side frames;
+* per marker its segment and offset; the marker/step pairs ``(m, k)`` for
+  which step ``k`` moves marker ``m`` (marker in the subtree of ``k``'s joint).
+
+All tensors are float64 on CPU; :meth:`CompiledModel.to` gives other dtypes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from .functions import FunctionTable
+from .spec import Constant, Linear, Model
+
+__all__ = ["CompiledModel", "compile_model"]
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledModel:
+    """Tensor form of a model.  Shapes: K steps, J joints, L slots/joint, M markers, C coords."""
+
+    model: Model
+    # tree
+    joint_parent_seg: torch.Tensor  # (J,) long
+    joint_child_seg: torch.Tensor  # (J,) long
+    levels: tuple[torch.Tensor, ...]  # joint indices per depth
+    level_parent_pos: tuple[torch.Tensor, ...]  # (len(level),) position of the parent joint in previous level, -1 = root
+    seg_perm: torch.Tensor  # (Nseg,) position of each segment in cat([root] + levels)
+    n_slots: int  # L
+    # fixed frames
+    parent_R: torch.Tensor  # (J, 3, 3)
+    parent_p: torch.Tensor  # (J, 3)
+    child_R: torch.Tensor  # (J, 3, 3)
+    child_p: torch.Tensor  # (J, 3)
+    # elementary steps
+    step_joint: torch.Tensor  # (K,) long
+    step_slot_flat: torch.Tensor  # (K,) long: joint * L + slot
+    step_is_rot: torch.Tensor  # (K,) bool
+    step_axis: torch.Tensor  # (K, 3) unit
+    step_scale_axis: torch.Tensor  # (K, 3) |axis| for scaled translations, zeros otherwise
+    step_coord: torch.Tensor  # (K,) long, -1 for constant steps
+    step_fallbacks: torch.Tensor  # (K, Lf) long, -1 padded
+    lin_slope: torch.Tensor  # (K,) for Linear/Constant steps (0 elsewhere)
+    lin_icpt: torch.Tensor  # (K,)
+    spline_steps: torch.Tensor  # (Ks,) long: steps with a tabulated function
+    splines: FunctionTable  # Ks functions
+    # markers
+    marker_seg: torch.Tensor  # (M,) long
+    marker_offset: torch.Tensor  # (M, 3)
+    pair_marker: torch.Tensor  # (P,) long
+    pair_step: torch.Tensor  # (P,) long
+    # coordinates
+    coord_default: torch.Tensor  # (C,)
+    coord_min: torch.Tensor  # (C,)
+    coord_max: torch.Tensor  # (C,)
+    coord_clamped: torch.Tensor  # (C,) bool
+    coord_locked: torch.Tensor  # (C,) bool
+    subtree: torch.Tensor  # (Nseg, J) bool: segment s is in the subtree moved by joint j
+
+    @property
+    def n_coords(self) -> int:
+        return len(self.model.coordinates)
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.model.markers)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.model.segments)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.parent_R.dtype
+
+    def to(self, dtype: torch.dtype) -> "CompiledModel":
+        """The same model with floating tensors in ``dtype`` (cached per dtype)."""
+        if dtype == self.dtype:
+            return self
+        cache = self.__dict__.setdefault("_dtype_cache", {})
+        if dtype not in cache:
+            kw = {}
+            for f in fields(self):
+                v = getattr(self, f.name)
+                if isinstance(v, torch.Tensor) and v.is_floating_point():
+                    v = v.to(dtype)
+                elif isinstance(v, FunctionTable):
+                    v = v.to(dtype)
+                kw[f.name] = v
+            cache[dtype] = CompiledModel(**kw)
+        return cache[dtype]
+
+    def default_q(self, batch: int = 1) -> torch.Tensor:
+        """``(batch, C)`` default coordinate values."""
+        return self.coord_default.unsqueeze(0).expand(batch, -1).clone()
+
+    def drivers(self, active: torch.Tensor) -> torch.Tensor:
+        """Coordinate driving each step given free coordinates ``active (B, C)`` -> ``(B, K)``.
+
+        A step is driven by its own coordinate if active, else by its first
+        active fallback, else by its own coordinate (which then sits at its
+        locked value).  Constant steps get index 0 (their value ignores q).
+        """
+        B = active.shape[0]
+        own = self.step_coord.clamp_min(0)
+        drv = own.unsqueeze(0).expand(B, -1).clone()
+        if self.step_fallbacks.shape[1] == 0:
+            return drv
+        chosen = active[:, own] & (self.step_coord >= 0)
+        for f in range(self.step_fallbacks.shape[1]):
+            fb = self.step_fallbacks[:, f]
+            ok = (fb >= 0) & ~chosen
+            fb_active = active[:, fb.clamp_min(0)] & ok
+            drv = torch.where(fb_active, fb.clamp_min(0).unsqueeze(0).expand(B, -1), drv)
+            chosen = chosen | fb_active
+        return drv
+
+
+def _levels(model: Model, parent_seg: Sequence[int], child_seg: Sequence[int]):
+    depth = {0: 0}
+    joint_depth = []
+    for p, c in zip(parent_seg, child_seg):
+        depth[c] = depth[p] + 1
+        joint_depth.append(depth[c])
+    n_levels = max(joint_depth, default=0)
+    levels = [[j for j, d in enumerate(joint_depth) if d == lv] for lv in range(1, n_levels + 1)]
+    child_joint = {c: j for j, c in enumerate(child_seg)}
+    parent_pos = []
+    for lv, js in enumerate(levels):
+        prev = {j: i for i, j in enumerate(levels[lv - 1])} if lv else {}
+        parent_pos.append([prev[child_joint[parent_seg[j]]] if parent_seg[j] != 0 else -1
+                           for j in js])
+    # position of each segment in cat([root] + levels)
+    pos = {0: 0}
+    off = 1
+    for js in levels:
+        for i, j in enumerate(js):
+            pos[child_seg[j]] = off + i
+        off += len(js)
+    perm = [pos[s] for s in range(len(model.segments))]
+    return levels, parent_pos, perm
+
+
+def compile_model(model: Model) -> CompiledModel:
+    """Compile (and cache on the model object) the tensor form of ``model``."""
+    cached = model.__dict__.get("_compiled")
+    if cached is not None:
+        return cached
+    seg_ix = model.segment_index
+    coord_ix = model.coordinate_index
+    J = len(model.joints)
+    parent_seg = [seg_ix[j.parent] for j in model.joints]
+    child_seg = [seg_ix[j.child] for j in model.joints]
+    levels, parent_pos, perm = _levels(model, parent_seg, child_seg)
+    L = max([len(j.transforms) for j in model.joints] + [1])
+
+    f64 = torch.float64
+    parent_R = torch.tensor([j.parent_frame.rotation for j in model.joints], dtype=f64).reshape(J, 3, 3)
+    parent_p = torch.tensor([j.parent_frame.translation for j in model.joints], dtype=f64).reshape(J, 3)
+    child_R = torch.tensor([j.child_frame.rotation for j in model.joints], dtype=f64).reshape(J, 3, 3)
+    child_p = torch.tensor([j.child_frame.translation for j in model.joints], dtype=f64).reshape(J, 3)
+
+    steps = [(ji, si, t) for ji, j in enumerate(model.joints) for si, t in enumerate(j.transforms)]
+    K = len(steps)
+    Lf = max([len(t.fallbacks) for _, _, t in steps] + [0])
+    step_joint = torch.tensor([s[0] for s in steps], dtype=torch.long)
+    step_slot = torch.tensor([s[0] * L + s[1] for s in steps], dtype=torch.long)
+    is_rot = torch.tensor([t.kind == "rotation" for _, _, t in steps], dtype=torch.bool)
+    axis = torch.tensor([t.unit_axis for _, _, t in steps], dtype=f64).reshape(K, 3)
+    scale_axis = torch.zeros(K, 3, dtype=f64)
+    coord = torch.full((K,), -1, dtype=torch.long)
+    fallbacks = torch.full((K, Lf), -1, dtype=torch.long)
+    slope = torch.zeros(K, dtype=f64)
+    icpt = torch.zeros(K, dtype=f64)
+    spline_steps, spline_fns = [], []
+    for k, (_, _, t) in enumerate(steps):
+        if t.coordinate is not None:
+            coord[k] = coord_ix[t.coordinate]
+        for f, name in enumerate(t.fallbacks):
+            fallbacks[k, f] = coord_ix[name]
+        fn = t.function
+        if isinstance(fn, Constant):
+            icpt[k] = fn.value
+        elif isinstance(fn, Linear):
+            slope[k], icpt[k] = fn.slope, fn.intercept
+        else:
+            spline_steps.append(k)
+            spline_fns.append(fn)
+        if t.kind == "translation" and not t.is_dof:
+            # OpenSim SpatialTransform::scale: factor = |axis| . s_parent
+            scale_axis[k] = axis[k].abs()
+    # marker/step pairs: step k moves marker m iff m's segment lies in the subtree of k's joint
+    Nseg = len(model.segments)
+    subtree = np.zeros((Nseg, J), dtype=bool)
+    joint_of_child = {c: j for j, c in enumerate(child_seg)}
+    for s in range(Nseg):
+        cur = s
+        while cur != 0:
+            j = joint_of_child[cur]
+            subtree[s, j] = True
+            cur = parent_seg[j]
+    marker_seg = [seg_ix[m.segment] for m in model.markers]
+    pm, pk = [], []
+    for mi, s in enumerate(marker_seg):
+        for k, (ji, _, t) in enumerate(steps):
+            if t.coordinate is not None and subtree[s, ji]:
+                pm.append(mi)
+                pk.append(k)
+    coords = model.coordinates
+    cm = CompiledModel(
+        model=model,
+        joint_parent_seg=torch.tensor(parent_seg, dtype=torch.long),
+        joint_child_seg=torch.tensor(child_seg, dtype=torch.long),
+        levels=tuple(torch.tensor(js, dtype=torch.long) for js in levels),
+        level_parent_pos=tuple(torch.tensor(pp, dtype=torch.long) for pp in parent_pos),
+        seg_perm=torch.tensor(perm, dtype=torch.long),
+        n_slots=L,
+        parent_R=parent_R, parent_p=parent_p, child_R=child_R, child_p=child_p,
+        step_joint=step_joint, step_slot_flat=step_slot, step_is_rot=is_rot, step_axis=axis,
+        step_scale_axis=scale_axis, step_coord=coord, step_fallbacks=fallbacks,
+        lin_slope=slope, lin_icpt=icpt,
+        spline_steps=torch.tensor(spline_steps, dtype=torch.long),
+        # (a one-entry dummy table when there are no splines keeps shapes valid)
+        splines=FunctionTable.build(spline_fns or [Constant(0.0)]),
+        marker_seg=torch.tensor(marker_seg, dtype=torch.long),
+        marker_offset=torch.tensor([m.offset for m in model.markers], dtype=f64).reshape(-1, 3),
+        pair_marker=torch.tensor(pm, dtype=torch.long),
+        pair_step=torch.tensor(pk, dtype=torch.long),
+        coord_default=torch.tensor([c.default for c in coords], dtype=f64),
+        coord_min=torch.tensor([c.range[0] for c in coords], dtype=f64),
+        coord_max=torch.tensor([c.range[1] for c in coords], dtype=f64),
+        coord_clamped=torch.tensor([c.clamped for c in coords], dtype=torch.bool),
+        coord_locked=torch.tensor([c.locked for c in coords], dtype=torch.bool),
+        subtree=torch.from_numpy(subtree),
+    )
+    object.__setattr__(model, "_compiled", cm)
+    return cm

@@ -1,0 +1,251 @@
+"""Batched forward kinematics and analytic marker Jacobians (torch).
+
+For joint j with steps ``T_1 .. T_n`` (spec.py) the local transform is
+
+    X_j(q) = P_j * T_1(v_1) * ... * T_n(v_n) * C_j^{-1},   v_k = f_k(q_{c(k)})
+
+and world poses compose down the tree.  The marker Jacobian uses the screw
+of each step: with ``w_k`` the step's axis in ground and ``o_k`` the origin
+of the frame it acts in,
+
+    d x_m / d q_c = sum_{k : c(k) = c, m below k}  f_k'(q_c) * ( w_k x (x_m - o_k)   rotation
+                                                                 s_k w_k            translation )
+
+where ``s_k`` is the step's scale factor (``|axis| . s_parent``, 1 for DOFs).
+Both are checked against autograd in the tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .compile import CompiledModel, compile_model
+from .spec import Model
+
+__all__ = ["FKResult", "fk", "marker_jacobian", "rotation_matrices"]
+
+#: frames per internal chunk for large batches (bounds temporaries, not the output)
+DEFAULT_CHUNK = 16384
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Output of :func:`fk`.
+
+    rotations ``(B, Nseg, 3, 3)`` and positions ``(B, Nseg, 3)`` of every segment
+    frame in ground (``model.segments`` order); markers ``(B, M, 3)``
+    (``model.markers`` order); jacobian ``(B, M, 3, C)`` when requested.
+    """
+
+    rotations: torch.Tensor | None
+    positions: torch.Tensor | None
+    markers: torch.Tensor
+    jacobian: torch.Tensor | None = None
+
+    @property
+    def segments(self) -> torch.Tensor:
+        """``(B, Nseg, 4, 4)`` homogeneous transforms ground <- segment."""
+        if self.rotations is None:
+            raise ValueError("segment poses were not requested (segments=False)")
+        B, N = self.rotations.shape[:2]
+        T = torch.zeros(B, N, 4, 4, dtype=self.rotations.dtype)
+        T[..., :3, :3] = self.rotations
+        T[..., :3, 3] = self.positions
+        T[..., 3, 3] = 1.0
+        return T
+
+
+def rotation_matrices(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: unit ``axis (..., 3)``, ``angle (...)`` radians -> ``(..., 3, 3)``."""
+    c = torch.cos(angle)[..., None, None]
+    s = torch.sin(angle)[..., None, None]
+    x, y, z = axis.unbind(-1)
+    zero = torch.zeros_like(x)
+    K = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*axis.shape[:-1], 3, 3)
+    aaT = axis[..., :, None] * axis[..., None, :]
+    eye = torch.eye(3, dtype=axis.dtype).expand_as(aaT)
+    return c * eye + s * K + (1.0 - c) * aaT
+
+
+def _as_compiled(model: Model | CompiledModel, dtype: torch.dtype) -> CompiledModel:
+    cm = model if isinstance(model, CompiledModel) else compile_model(model)
+    return cm.to(dtype)
+
+
+def _step_values(cm: CompiledModel, q: torch.Tensor, drivers: torch.Tensor | None):
+    """Values and derivatives of every step: ``q (B, C)`` -> ``v, dv (B, K)``."""
+    B = q.shape[0]
+    if drivers is None:
+        qk = q[:, cm.step_coord.clamp_min(0)]
+    else:
+        qk = torch.gather(q, 1, drivers)
+    v = cm.lin_slope * qk + cm.lin_icpt
+    dv = cm.lin_slope.expand(B, -1)
+    if cm.spline_steps.numel():
+        sv, sd = cm.splines(qk[:, cm.spline_steps])
+        idx = cm.spline_steps
+        v = v.index_copy(1, idx, sv)
+        dv = dv.index_copy(1, idx, sd)
+    return v, dv
+
+
+def _compose(Ra, pa, Rb, pb):
+    """(Ra, pa) o (Rb, pb)."""
+    return Ra @ Rb, (Ra @ pb.unsqueeze(-1)).squeeze(-1) + pa
+
+
+def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool, want_seg: bool):
+    B = q.shape[0]
+    J, L, dt = cm.parent_R.shape[0], cm.n_slots, q.dtype
+    v, dv = _step_values(cm, q, drivers)
+    # per-step scale factor of translations (1 for DOFs / unscaled)
+    if scale is not None:
+        s_parent_j = scale[:, cm.joint_parent_seg]  # (B, J, 3)
+        s_child_j = scale[:, cm.joint_child_seg]
+        sk = (cm.step_scale_axis * s_parent_j[:, cm.step_joint]).sum(-1)  # (B, K)
+        sk = torch.where(cm.step_scale_axis.sum(-1) > 0, sk, torch.ones_like(sk))
+        pP = cm.parent_p * s_parent_j
+        pC = cm.child_p * s_child_j
+    else:
+        sk = torch.ones_like(v)
+        pP = cm.parent_p.expand(B, -1, -1)
+        pC = cm.child_p.expand(B, -1, -1)
+    rot = cm.step_is_rot
+    R_step = rotation_matrices(cm.step_axis.expand(B, -1, -1), torch.where(rot, v, torch.zeros_like(v)))
+    p_step = cm.step_axis * torch.where(rot, torch.zeros_like(v), v * sk).unsqueeze(-1)
+    # scatter steps into (B, J*L) slots, identity elsewhere
+    R_slot = torch.eye(3, dtype=dt).expand(B, J * L, 3, 3).index_copy(1, cm.step_slot_flat, R_step)
+    p_slot = torch.zeros(B, J * L, 3, dtype=dt).index_copy(1, cm.step_slot_flat, p_step)
+    R_slot = R_slot.reshape(B, J, L, 3, 3)
+    p_slot = p_slot.reshape(B, J, L, 3)
+    # prefix products inside each joint: pre[l] = P_j * S_1..S_l-1
+    R = cm.parent_R.expand(B, -1, -1, -1)
+    p = pP
+    pre_R, pre_p = [], []
+    for slot in range(L):
+        pre_R.append(R)
+        pre_p.append(p)
+        R, p = _compose(R, p, R_slot[:, :, slot], p_slot[:, :, slot])
+    # local = prefix * C^{-1}
+    CRt = cm.child_R.transpose(-1, -2)
+    R_loc = R @ CRt
+    p_loc = p - (R_loc @ pC.unsqueeze(-1)).squeeze(-1)
+    # world poses level by level
+    eye = torch.eye(3, dtype=dt).expand(B, 1, 3, 3)
+    zero = torch.zeros(B, 1, 3, dtype=dt)
+    lev_R, lev_p = [eye], [zero]
+    par_R_j = torch.empty(B, J, 3, 3, dtype=dt) if want_jac else None
+    par_p_j = torch.empty(B, J, 3, dtype=dt) if want_jac else None
+    prevR, prevp = eye, zero
+    for js, pp in zip(cm.levels, cm.level_parent_pos):
+        if pp.numel() and int(pp.min()) < 0:  # first level hangs from the root
+            PR, Pp = eye.expand(B, js.numel(), 3, 3), zero.expand(B, js.numel(), 3)
+        else:
+            PR, Pp = prevR[:, pp], prevp[:, pp]
+        WR, Wp = _compose(PR, Pp, R_loc[:, js], p_loc[:, js])
+        if want_jac:
+            par_R_j[:, js] = PR
+            par_p_j[:, js] = Pp
+        lev_R.append(WR)
+        lev_p.append(Wp)
+        prevR, prevp = WR, Wp
+    seg_R = torch.cat(lev_R, 1)[:, cm.seg_perm]
+    seg_p = torch.cat(lev_p, 1)[:, cm.seg_perm]
+    # markers
+    if offsets is None:
+        off = cm.marker_offset * (scale[:, cm.marker_seg] if scale is not None else 1.0)
+    else:
+        off = offsets
+    mR = seg_R[:, cm.marker_seg]
+    x = (mR @ off.unsqueeze(-1)).squeeze(-1) + seg_p[:, cm.marker_seg]
+    jac = None
+    if want_jac:
+        jac = _jacobian(cm, x, dv, sk, par_R_j, par_p_j, pre_R, pre_p, drivers)
+    return (seg_R if want_seg else None, seg_p if want_seg else None, x, jac)
+
+
+def _jacobian(cm, x, dv, sk, par_R_j, par_p_j, pre_R, pre_p, drivers):
+    B, M = x.shape[:2]
+    C = cm.n_coords
+    # frame each step acts in, in ground: parent world o joint prefix at that slot
+    L = cm.n_slots
+    preR = torch.stack(pre_R, 2).reshape(B, -1, 3, 3)  # (B, J*L, 3, 3)
+    prep = torch.stack(pre_p, 2).reshape(B, -1, 3)
+    slot = cm.step_slot_flat
+    R_in = preR[:, slot]
+    p_in = prep[:, slot]
+    jR = par_R_j[:, cm.step_joint]
+    jp = par_p_j[:, cm.step_joint]
+    RW, oW = _compose(jR, jp, R_in, p_in)  # (B, K, 3, 3), (B, K, 3)
+    w = (RW @ cm.step_axis.unsqueeze(-1)).squeeze(-1)  # (B, K, 3)
+    pm, pk = cm.pair_marker, cm.pair_step
+    wk = w[:, pk]
+    rot = cm.step_is_rot[pk].unsqueeze(-1)
+    lever = x[:, pm] - oW[:, pk]
+    col = torch.where(rot, torch.linalg.cross(wk, lever), wk * sk[:, pk].unsqueeze(-1))
+    col = col * dv[:, pk].unsqueeze(-1)  # (B, P, 3)
+    jac = torch.zeros(B, M * C, 3, dtype=x.dtype)
+    if drivers is None:
+        idx = pm * C + cm.step_coord[pk]
+        jac = jac.index_add(1, idx, col)
+    else:
+        idx = (pm * C).unsqueeze(0) + drivers[:, pk]  # (B, P)
+        jac = jac.scatter_add(1, idx.unsqueeze(-1).expand(-1, -1, 3), col)
+    return jac.reshape(B, M, C, 3).transpose(-1, -2)
+
+
+def fk(model: Model | CompiledModel, q: torch.Tensor, scale: torch.Tensor | None = None,
+       offsets: torch.Tensor | None = None, *, active: torch.Tensor | None = None,
+       jacobian: bool = False, segments: bool = True, chunk: int = DEFAULT_CHUNK) -> FKResult:
+    """Forward kinematics for a batch of poses.
+
+    Parameters
+    ----------
+    model : Model or CompiledModel
+    q : ``(B, C)`` coordinates (radians / metres) in ``model.coordinates`` order.
+        float64 or float32; the result has the same dtype.
+    scale : ``(B, Nseg, 3)`` per-segment scale factors, default 1 (``(Nseg, 3)`` broadcasts).
+    offsets : ``(B, M, 3)`` marker offsets in their (scaled) segment frames, used as
+        given (not scaled); default the model's offsets times ``scale``.
+    active : ``(B, C)`` bool free coordinates; steps whose coordinate is inactive are
+        driven by their first active fallback (SIMM finger coupling).  Default: all.
+    jacobian : also return ``d markers / d q`` ``(B, M, 3, C)``.
+    segments : return segment poses (set False to save memory for huge B).
+    chunk : frames per internal chunk; bounds the temporaries for large B.
+    """
+    if q.ndim != 2:
+        raise ValueError(f"q must be (B, C), got shape {tuple(q.shape)}")
+    cm = _as_compiled(model, q.dtype)
+    B, C = q.shape
+    if C != cm.n_coords:
+        raise ValueError(f"q has {C} coordinates, model {cm.model.name!r} has {cm.n_coords}")
+    if scale is not None:
+        scale = scale.to(q.dtype)
+        if scale.ndim == 2:
+            scale = scale.unsqueeze(0).expand(B, -1, -1)
+    if offsets is not None:
+        offsets = offsets.to(q.dtype)
+        if offsets.ndim == 2:
+            offsets = offsets.unsqueeze(0).expand(B, -1, -1)
+    drivers = cm.drivers(active.expand(B, -1)) if active is not None else None
+    outs = []
+    for a in range(0, max(B, 1), chunk):
+        b = slice(a, min(a + chunk, B))
+        outs.append(_fk_chunk(cm, q[b], None if scale is None else scale[b],
+                              None if offsets is None else offsets[b],
+                              None if drivers is None else drivers[b], jacobian, segments))
+    if len(outs) == 1:
+        R, p, x, jac = outs[0]
+    else:
+        cat = lambda i: None if outs[0][i] is None else torch.cat([o[i] for o in outs])  # noqa: E731
+        R, p, x, jac = cat(0), cat(1), cat(2), cat(3)
+    return FKResult(R, p, x, jac)
+
+
+def marker_jacobian(model: Model | CompiledModel, q: torch.Tensor, scale=None, offsets=None,
+                    *, active=None, chunk: int = DEFAULT_CHUNK):
+    """``(markers (B, M, 3), jacobian (B, M, 3, C))`` at ``q (B, C)``; see :func:`fk`."""
+    r = fk(model, q, scale, offsets, active=active, jacobian=True, segments=False, chunk=chunk)
+    return r.markers, r.jacobian

@@ -1,0 +1,62 @@
+"""Random kinematic models for property tests (every step kind and function type)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.model.spec import (Constant, Coordinate, Frame, Joint, Linear, Marker, Model,
+                                 PiecewiseLinear, Segment, Spline, Transform)
+from pipeline.model.validate import order_joints
+
+
+def _unit(rng):
+    v = rng.normal(size=3)
+    return tuple(float(x) for x in v / np.linalg.norm(v))
+
+
+def random_model(seed: int, n_segments: int = 7, n_markers: int = 12) -> Model:
+    rng = np.random.default_rng(seed)
+    segs = [Segment("ground")] + [Segment(f"s{i}") for i in range(1, n_segments)]
+    coords = []
+    joints = []
+    for i in range(1, n_segments):
+        parent = f"s{rng.integers(0, i)}" if i > 1 else "ground"
+        if parent == "s0":
+            parent = "ground"
+        steps = []
+        for k in range(int(rng.integers(1, 6))):
+            kind = "rotation" if rng.random() < 0.6 else "translation"
+            r = rng.random()
+            if r < 0.15:
+                steps.append(Transform(kind, _unit(rng), Constant(float(rng.normal() * 0.2))))
+                continue
+            name = f"q{len(coords)}"
+            rot = rng.random() < 0.7
+            coords.append(Coordinate(name, "rotational" if rot else "translational",
+                                     float(rng.normal() * 0.1), (-2.0, 2.0)))
+            if r < 0.55:
+                fn = Linear(1.0, 0.0)
+            elif r < 0.7:
+                fn = Linear(float(rng.normal()), float(rng.normal() * 0.1))
+            elif r < 0.85:
+                xs = np.sort(rng.uniform(-1.5, 1.5, size=int(rng.integers(2, 7))))
+                xs = xs + np.arange(xs.size) * 1e-3
+                fn = Spline(tuple(map(float, xs)), tuple(float(v) for v in rng.normal(size=xs.size) * 0.1))
+            else:
+                xs = np.sort(rng.uniform(-1.5, 1.5, size=int(rng.integers(2, 5))))
+                xs = xs + np.arange(xs.size) * 1e-3
+                fn = PiecewiseLinear(tuple(map(float, xs)), tuple(float(v) for v in rng.normal(size=xs.size) * 0.1))
+            fb = tuple(f"q{int(rng.integers(0, len(coords) - 1))}" for _ in range(int(rng.integers(0, 2)))) \
+                if len(coords) > 1 else ()
+            steps.append(Transform(kind, tuple(float(a) * float(rng.uniform(0.5, 2)) for a in _unit(rng)),
+                                   fn, name, fb))
+        pf = Frame.from_xyz_euler(rng.normal(size=3) * 0.2, rng.normal(size=3))
+        cf = Frame.from_xyz_euler(rng.normal(size=3) * 0.1, rng.normal(size=3))
+        joints.append(Joint(f"j{i}", parent, f"s{i}", tuple(steps), pf, cf))
+    markers = tuple(Marker(f"m{k}", f"s{int(rng.integers(1, n_segments))}",
+                           tuple(float(v) for v in rng.normal(size=3) * 0.2))
+                    for k in range(n_markers))
+    model = Model(f"random{seed}", tuple(segs), order_joints(joints, "ground"), tuple(coords), markers)
+    return model.check()
