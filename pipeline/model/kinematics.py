@@ -24,7 +24,7 @@ import torch
 from .compile import CompiledModel, compile_model
 from .spec import Model
 
-__all__ = ["FKResult", "fk", "marker_jacobian", "rotation_matrices"]
+__all__ = ["FKResult", "Pose", "fk", "pose", "marker_jacobian", "rotation_matrices"]
 
 #: frames per internal chunk for large batches (bounds temporaries, not the output)
 DEFAULT_CHUNK = 16384
@@ -96,7 +96,31 @@ def _compose(Ra, pa, Rb, pb):
     return Ra @ Rb, (Ra @ pb.unsqueeze(-1)).squeeze(-1) + pa
 
 
-def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool, want_seg: bool):
+@dataclass(frozen=True)
+class Pose:
+    """Everything one FK pass computes (internal; the IK solver reuses it).
+
+    ``seg_R (B, Nseg, 3, 3)``, ``seg_p (B, Nseg, 3)``, ``x (B, M, 3)``; with
+    ``twists``: ``w (B, K, 3)`` world axis and ``o (B, K, 3)`` world origin of
+    the frame each step acts in, ``dv (B, K)`` step derivatives ``f'``, and
+    ``sk (B, K)`` translation scale factors.
+    """
+
+    seg_R: torch.Tensor
+    seg_p: torch.Tensor
+    x: torch.Tensor
+    w: torch.Tensor | None = None
+    o: torch.Tensor | None = None
+    dv: torch.Tensor | None = None
+    sk: torch.Tensor | None = None
+
+
+def pose(cm: CompiledModel, q, scale=None, offsets=None, drivers=None, *, twists: bool = False) -> Pose:
+    """One FK pass over ``q (B, C)`` with per-frame ``scale (B, Nseg, 3)`` / ``offsets (B, M, 3)``."""
+    return _fk_chunk(cm, q, scale, offsets, drivers, twists)
+
+
+def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool) -> Pose:
     B = q.shape[0]
     J, L, dt = cm.parent_R.shape[0], cm.n_slots, q.dtype
     v, dv = _step_values(cm, q, drivers)
@@ -160,26 +184,21 @@ def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool, wan
         off = offsets
     mR = seg_R[:, cm.marker_seg]
     x = (mR @ off.unsqueeze(-1)).squeeze(-1) + seg_p[:, cm.marker_seg]
-    jac = None
-    if want_jac:
-        jac = _jacobian(cm, x, dv, sk, par_R_j, par_p_j, pre_R, pre_p, drivers)
-    return (seg_R if want_seg else None, seg_p if want_seg else None, x, jac)
-
-
-def _jacobian(cm, x, dv, sk, par_R_j, par_p_j, pre_R, pre_p, drivers):
-    B, M = x.shape[:2]
-    C = cm.n_coords
+    if not want_jac:
+        return Pose(seg_R, seg_p, x)
     # frame each step acts in, in ground: parent world o joint prefix at that slot
-    L = cm.n_slots
     preR = torch.stack(pre_R, 2).reshape(B, -1, 3, 3)  # (B, J*L, 3, 3)
     prep = torch.stack(pre_p, 2).reshape(B, -1, 3)
     slot = cm.step_slot_flat
-    R_in = preR[:, slot]
-    p_in = prep[:, slot]
-    jR = par_R_j[:, cm.step_joint]
-    jp = par_p_j[:, cm.step_joint]
-    RW, oW = _compose(jR, jp, R_in, p_in)  # (B, K, 3, 3), (B, K, 3)
+    RW, oW = _compose(par_R_j[:, cm.step_joint], par_p_j[:, cm.step_joint], preR[:, slot], prep[:, slot])
     w = (RW @ cm.step_axis.unsqueeze(-1)).squeeze(-1)  # (B, K, 3)
+    return Pose(seg_R, seg_p, x, w, oW, dv, sk)
+
+
+def _jacobian(cm: CompiledModel, ps: Pose, drivers):
+    x, w, oW, dv, sk = ps.x, ps.w, ps.o, ps.dv, ps.sk
+    B, M = x.shape[:2]
+    C = cm.n_coords
     pm, pk = cm.pair_marker, cm.pair_step
     wk = w[:, pk]
     rot = cm.step_is_rot[pk].unsqueeze(-1)
@@ -233,9 +252,11 @@ def fk(model: Model | CompiledModel, q: torch.Tensor, scale: torch.Tensor | None
     outs = []
     for a in range(0, max(B, 1), chunk):
         b = slice(a, min(a + chunk, B))
-        outs.append(_fk_chunk(cm, q[b], None if scale is None else scale[b],
-                              None if offsets is None else offsets[b],
-                              None if drivers is None else drivers[b], jacobian, segments))
+        d = None if drivers is None else drivers[b]
+        ps = _fk_chunk(cm, q[b], None if scale is None else scale[b],
+                       None if offsets is None else offsets[b], d, jacobian)
+        outs.append((ps.seg_R if segments else None, ps.seg_p if segments else None, ps.x,
+                     _jacobian(cm, ps, d) if jacobian else None))
     if len(outs) == 1:
         R, p, x, jac = outs[0]
     else:

@@ -1,0 +1,181 @@
+"""Batched Levenberg-Marquardt marker IK: every frame its own small problem, all at once.
+
+Per frame b minimise over the free coordinates
+
+    E(q) = sum_m w_m |x_m(q) - y_m|^2 / sum_m w_m  +  sum_j u_j (q_j - r_j)^2
+
+(OpenSim's IK cost up to a factor 2: marker term normalised by the observed
+weights, coordinate tasks ``u`` not; FORMATS.md §5.6).  Gauss-Newton steps
+``(H + lambda diag H) d = -g`` with the structured ``H = J^T W J`` of
+:mod:`normal`, Nielsen's damping update (Nielsen 1999, IMM-REP-1999-05), a
+per-frame accept/reject rule, projection onto the bounds of clamped
+coordinates (coordinates at a bound with the gradient pointing out are held
+for that step), and per-frame convergence: converged frames leave the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..model.compile import CompiledModel
+from ..model.kinematics import pose
+from .normal import normal_equations
+from .structure import ik_structure
+
+__all__ = ["LMOptions", "LMOutput", "solve_frames", "STATUS"]
+
+#: status codes per frame
+STATUS = {0: "converged", 1: "max_iterations", 2: "too_few_markers"}
+
+
+@dataclass(frozen=True)
+class LMOptions:
+    """Stopping and damping settings (validated by :class:`pipeline.ik.IKOptions`)."""
+
+    max_iterations: int = 60
+    xtol: float = 1e-6  # max |step| in rad/m
+    ftol: float = 1e-10  # relative cost decrease
+    gtol: float = 1e-12  # max |gradient| (normalised cost units)
+    lambda0: float = 1e-3
+    observability: float = 1e-9  # m^2 per rad^2 of mean squared marker motion
+    min_markers: int = 3
+
+
+@dataclass(frozen=True)
+class LMOutput:
+    """Per frame: ``q (B, C)``, ``cost (B,)``, ``iterations (B,)``, ``status (B,)`` int8,
+    ``observable (B, C)`` bool (coordinate moved some observed marker)."""
+
+    q: torch.Tensor
+    cost: torch.Tensor
+    iterations: torch.Tensor
+    status: torch.Tensor
+    observable: torch.Tensor
+
+
+def _bounds(cm: CompiledModel, dtype):
+    inf = torch.tensor(float("inf"), dtype=dtype)
+    lo = torch.where(cm.coord_clamped, cm.coord_min.to(dtype), -inf)
+    hi = torch.where(cm.coord_clamped, cm.coord_max.to(dtype), inf)
+    return lo, hi
+
+
+def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.Tensor, *,
+                 free: torch.Tensor | None = None, scale: torch.Tensor | None = None,
+                 offsets: torch.Tensor | None = None, task_ref: torch.Tensor | None = None,
+                 task_weight: torch.Tensor | None = None, drivers: torch.Tensor | None = None,
+                 options: LMOptions = LMOptions()) -> LMOutput:
+    """Solve B independent frames.
+
+    ``y (B, M, 3)`` targets (zeros where missing), ``w (B, M)`` weights (0 = missing),
+    ``q0 (B, C)`` start, ``free (B, C)`` bool coordinates to solve (default: not
+    locked), ``scale (B, Nseg, 3)``, ``offsets (B, M, 3)``, coordinate tasks
+    ``task_ref (B, C)`` / ``task_weight (C,)``, ``drivers (B, K)`` (fallbacks).
+    """
+    st = ik_structure(cm)
+    B, C = q0.shape
+    dt = q0.dtype
+    opt = options
+    lo, hi = _bounds(cm, dt)
+    if free is None:
+        free = (~cm.coord_locked).unsqueeze(0).expand(B, -1)
+    free = free.clone()
+    tw = torch.zeros(C, dtype=dt) if task_weight is None else task_weight.to(dt)
+    tr = torch.zeros(B, C, dtype=dt) if task_ref is None else task_ref.to(dt).expand(B, -1)
+    nobs = (w > 0).sum(1)
+    enough = nobs >= opt.min_markers
+    wsum = w.sum(1, keepdim=True)
+    wn = torch.where(enough.unsqueeze(1), w / wsum.clamp_min(1e-300), torch.zeros_like(w))
+
+    q_out = q0.clone()
+    cost_out = torch.full((B,), float("nan"), dtype=dt)
+    it_out = torch.zeros(B, dtype=torch.int32)
+    status = torch.full((B,), 1, dtype=torch.int8)
+    status[~enough] = 2
+    observable = torch.zeros(B, C, dtype=torch.bool)
+
+    alive = torch.nonzero(enough).flatten()
+    if alive.numel() == 0:
+        return LMOutput(q_out, cost_out, it_out, status, observable)
+
+    def sel(t, idx):
+        return None if t is None else t[idx]
+
+    q = q0[alive].clone()
+    Y, Wn, Sc, Of, Tr = y[alive], wn[alive], sel(scale, alive), sel(offsets, alive), tr[alive]
+    Dr = sel(drivers, alive)
+
+    def linearise(qq, Y_, W_, S_, O_, T_, D_):
+        ps = pose(cm, qq, S_, O_, D_, twists=True)
+        H, g, E = normal_equations(cm, st, ps, Y_, W_, D_)
+        d = qq - T_
+        E = E + (tw * d * d).sum(-1)
+        g = g + tw * d
+        H = H + torch.diag_embed(tw.expand_as(qq))
+        return H, g, E
+
+    H, g, E = linearise(q, Y, Wn, Sc, Of, Tr, Dr)
+    diagH = H.diagonal(dim1=1, dim2=2) - tw
+    obs = diagH > opt.observability
+    observable[alive] = obs
+    Fr = free[alive] & (obs | (tw > 0))
+    lam = torch.full((alive.numel(),), opt.lambda0, dtype=dt)
+    nu = torch.full_like(lam, 2.0)
+    iters = torch.zeros(alive.numel(), dtype=torch.int32)
+    eye = torch.eye(C, dtype=dt)
+    lo_, hi_ = lo.unsqueeze(0), hi.unsqueeze(0)
+
+    for _ in range(opt.max_iterations):
+        n = q.shape[0]
+        # coordinates held this step: not free, or at a bound with the gradient pushing out
+        held = ~Fr | ((q <= lo_) & (g > 0)) | ((q >= hi_) & (g < 0))
+        keep = (~held).to(dt)
+        Hs = H * keep.unsqueeze(1) * keep.unsqueeze(2) + torch.diag_embed(held.to(dt))
+        gs = g * keep
+        dg = Hs.diagonal(dim1=1, dim2=2).clamp_min(1e-12)
+        Hd = Hs + lam.view(n, 1, 1) * torch.diag_embed(dg)
+        L, info = torch.linalg.cholesky_ex(Hd)
+        good = info == 0
+        L = torch.where(good.view(n, 1, 1), L, eye)
+        step = -torch.cholesky_solve(gs.unsqueeze(-1), L).squeeze(-1)
+        step = torch.where(good.unsqueeze(-1), step, torch.zeros_like(step))
+        qt = torch.minimum(torch.maximum(q + step, lo_), hi_)
+        step = qt - q
+        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n))
+        small_g = gs.abs().amax(-1) <= opt.gtol
+        tiny = good & ((pred <= opt.ftol * E) | small_g | (step.abs().amax(-1) <= opt.xtol * 1e-3))
+        Ht, gt, Et = linearise(qt, Y, Wn, Sc, Of, Tr, Dr)
+        iters += 1
+        accept = good & (Et < E)
+        rho = (E - Et) / pred.clamp_min(1e-300)
+        # Nielsen: shrink lambda by up to 3x on good agreement, double (and more) on rejection
+        factor = torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
+        lam = torch.where(accept, lam * factor, lam * nu)
+        nu = torch.where(accept, torch.full_like(nu, 2.0), nu * 2.0)
+        dE = E - Et
+        conv = tiny | (accept & ((step.abs().amax(-1) <= opt.xtol) | (dE <= opt.ftol * E)))
+        q = torch.where(accept.unsqueeze(-1), qt, q)
+        H = torch.where(accept.view(n, 1, 1), Ht, H)
+        g = torch.where(accept.unsqueeze(-1), gt, g)
+        E = torch.where(accept, Et, E)
+        done = conv | (lam > 1e16)
+        if bool(done.any()):
+            idx = alive[done]
+            q_out[idx] = q[done]
+            cost_out[idx] = E[done]
+            it_out[idx] = iters[done]
+            status[idx] = torch.where(conv[done], 0, 1).to(torch.int8)
+            k = ~done
+            alive = alive[k]
+            if alive.numel() == 0:
+                break
+            q, H, g, E, lam, nu, iters, Fr = q[k], H[k], g[k], E[k], lam[k], nu[k], iters[k], Fr[k]
+            Y, Wn, Tr = Y[k], Wn[k], Tr[k]
+            Sc, Of, Dr = sel(Sc, k), sel(Of, k), sel(Dr, k)
+    if alive.numel():
+        q_out[alive] = q
+        cost_out[alive] = E
+        it_out[alive] = iters
+    return LMOutput(q_out, cost_out, it_out, status, observable)

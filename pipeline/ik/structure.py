@@ -1,0 +1,110 @@
+"""What the IK solver needs to know about a compiled model, computed once.
+
+* ``marker_joint (M, J)``: 1 where marker m is moved by joint j (m in j's subtree);
+* step pairs ``(a, b)`` whose Gauss-Newton block ``J_aᵀ W J_b`` can be non-zero:
+  both steps have a coordinate and joint(a) is joint(b) or one of its ancestors
+  (on different branches no marker moves with both, so the block is zero);
+* the **root cluster**: markers rigidly attached to the first segment whose
+  pose is set by exactly three translational and three rotational DOFs from
+  ground (the pelvis), used for the closed-form initial guess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..model.compile import CompiledModel
+
+__all__ = ["IKStructure", "ik_structure"]
+
+
+@dataclass(frozen=True, eq=False)
+class IKStructure:
+    marker_joint: torch.Tensor  # (M, J) float64 0/1
+    pair_a: torch.Tensor  # (P,) long: step indices, a is (ancestor-or-same joint of) b
+    pair_b: torch.Tensor  # (P,) long
+    pair_weight: torch.Tensor  # (P,) 1 for a == b, 2 otherwise (symmetric counterpart)
+    coord_steps: torch.Tensor  # (Kc,) steps that have a coordinate
+    root_segment: int | None  # segment index of the root cluster, None if no free root
+    root_rot_steps: torch.Tensor  # (3,) steps: the three root rotations in chain order
+    root_trans_steps: torch.Tensor  # (3,) steps: the three root translations
+    root_markers: torch.Tensor  # (Mr,) markers rigidly attached to the root segment
+    root_coords: torch.Tensor  # (6,) coordinates of those six steps
+
+
+def _root_cluster(cm: CompiledModel):
+    model = cm.model
+    J = len(model.joints)
+    parent_seg = cm.joint_parent_seg.tolist()
+    child_seg = cm.joint_child_seg.tolist()
+    joint_of_child = {c: j for j, c in enumerate(child_seg)}
+    locked = cm.coord_locked.tolist()
+    steps_of_joint: dict[int, list[int]] = {}
+    for k, j in enumerate(cm.step_joint.tolist()):
+        steps_of_joint.setdefault(j, []).append(k)
+
+    def chain_steps(seg: int) -> list[int]:
+        out: list[int] = []
+        while seg != 0:
+            j = joint_of_child[seg]
+            out = steps_of_joint.get(j, []) + out
+            seg = parent_seg[j]
+        return out
+
+    coord = cm.step_coord.tolist()
+    is_rot = cm.step_is_rot.tolist()
+    best = None
+    for s in range(1, len(model.segments)):
+        free = [k for k in chain_steps(s) if coord[k] >= 0 and not locked[coord[k]]]
+        if len(free) != 6:
+            continue
+        steps_all = [st for jj in model.joints for st in jj.transforms]
+        if not all(steps_all[k].is_dof for k in free):
+            continue
+        rot = [k for k in free if is_rot[k]]
+        tr = [k for k in free if not is_rot[k]]
+        if len(rot) != 3 or len(tr) != 3 or len({coord[k] for k in free}) != 6:
+            continue
+        key = frozenset(free)
+        # markers rigidly attached: on segments whose free chain steps are exactly these six
+        members = [m for m, ms in enumerate(cm.marker_seg.tolist())
+                   if frozenset(k for k in chain_steps(ms)
+                                if coord[k] >= 0 and not locked[coord[k]]) == key]
+        if best is None or len(members) > len(best[3]):
+            best = (s, rot, tr, members)
+    return best
+
+
+def ik_structure(cm: CompiledModel) -> IKStructure:
+    """Analyse ``cm`` once (cached on the compiled model)."""
+    cached = cm.__dict__.get("_ik_structure")
+    if cached is not None:
+        return cached
+    sub = cm.subtree  # (Nseg, J)
+    marker_joint = sub[cm.marker_seg].to(torch.float64)
+    child = cm.joint_child_seg
+    # anc[j1, j2]: joint j1 is joint j2 or one of its ancestors
+    anc = sub[child].transpose(0, 1).clone()  # anc[j1, j2] = child(j2) in subtree(j1)
+    coord_steps = torch.nonzero(cm.step_coord >= 0).flatten()
+    sj = cm.step_joint[coord_steps]
+    A = anc[sj][:, sj]  # (Kc, Kc): step a's joint is ancestor-or-same of step b's joint
+    # keep each unordered pair once: a's joint strictly above b's, or same joint with a <= b
+    same = sj.unsqueeze(1) == sj.unsqueeze(0)
+    idx = torch.arange(coord_steps.numel())
+    keep = (A & ~same) | (same & (idx.unsqueeze(1) <= idx.unsqueeze(0)))
+    ia, ib = torch.nonzero(keep, as_tuple=True)
+    pa, pb = coord_steps[ia], coord_steps[ib]
+    pw = torch.where(pa == pb, 1.0, 2.0).to(torch.float64)
+    root = _root_cluster(cm)
+    empty = torch.zeros(0, dtype=torch.long)
+    if root is None:
+        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, None, empty, empty, empty, empty)
+    else:
+        s, rot, tr, members = root
+        steps = torch.tensor(rot + tr, dtype=torch.long)
+        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, s, torch.tensor(rot), torch.tensor(tr),
+                         torch.tensor(members, dtype=torch.long), cm.step_coord[steps])
+    object.__setattr__(cm, "_ik_structure", st)
+    return st
