@@ -1,0 +1,445 @@
+"""OpenSim model files (``.osim``) -> :class:`~pipeline.model.spec.Model`.
+
+Two layouts are read (notes/FORMATS.md §5; docs/osim.md):
+
+* **4.0** (document version >= 40000): ``<Ground>``, ``<BodySet>``, ``<JointSet>``; a
+  joint's ``socket_parent_frame``/``socket_child_frame`` name a
+  ``PhysicalOffsetFrame`` in the joint's own ``<frames>`` (names are local to the
+  joint) or any frame path (``/bodyset/femur_r``); chains of offset frames are
+  composed.
+* **2.x/3.x** (20302, 20303, 30000): every ``<Body>`` embeds its parent joint with
+  ``parent_body``, ``location_in_parent``/``orientation_in_parent`` (parent-side
+  frame) and ``location``/``orientation`` (child-side frame).
+
+Frame orientations are body-fixed X-Y-Z Euler angles (:meth:`Frame.from_xyz_euler`).
+A CustomJoint's SpatialTransform becomes the step sequence ``[t1, t2, t3, r1, r2,
+r3]`` (translations along the parent joint-frame axes, then successive body-fixed
+rotations); Constant-0 placeholder axes are dropped and axes are normalised.  OpenSim
+files are in radians and metres already, so values are taken as they are.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ModelError, PipelineError
+from ..io.opensim_setup import El, XmlReader, parse_xml
+from .spec import (
+    Constant,
+    Coordinate,
+    Frame,
+    Function,
+    Joint,
+    Linear,
+    Marker,
+    Model,
+    PiecewiseLinear,
+    Segment,
+    Spline,
+    Transform,
+    scale_function,
+)
+from .validate import check_model, order_joints
+
+__all__ = ["load_osim", "load_marker_set", "attach_marker_set", "compose"]
+
+log = logging.getLogger(__name__)
+
+X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+_AXIS_DEFAULTS = {"rotation1": X, "rotation2": Y, "rotation3": Z,
+                  "translation1": X, "translation2": Y, "translation3": Z}
+_SUPPORTED_FUNCTIONS = ("LinearFunction, Constant, SimmSpline, NaturalCubicSpline, "
+                        "PiecewiseLinearFunction or MultiplierFunction")
+# Fixed-axis joints: (kind, axis, index into the joint's coordinate list), applied in
+# this order.  Translations come first and are along the parent joint frame F.
+_SIMPLE_JOINTS: dict[str, tuple[tuple[str, tuple[float, float, float], int], ...]] = {
+    "WeldJoint": (),
+    "PinJoint": (("rotation", Z, 0),),
+    "SliderJoint": (("translation", X, 0),),
+    "UniversalJoint": (("rotation", X, 0), ("rotation", Y, 1)),
+    "BallJoint": (("rotation", X, 0), ("rotation", Y, 1), ("rotation", Z, 2)),
+    "GimbalJoint": (("rotation", X, 0), ("rotation", Y, 1), ("rotation", Z, 2)),
+    "FreeJoint": (("translation", X, 3), ("translation", Y, 4), ("translation", Z, 5),
+                  ("rotation", X, 0), ("rotation", Y, 1), ("rotation", Z, 2)),
+    "PlanarJoint": (("translation", X, 1), ("translation", Y, 2), ("rotation", Z, 0)),
+}
+
+
+def compose(a: Frame, b: Frame) -> Frame:
+    """``a * b``: the frame ``b`` (given in ``a``) expressed in ``a``'s outer frame."""
+    if a.is_identity:
+        return b
+    if b.is_identity:
+        return a
+    ra, rb = np.array(a.rotation), np.array(b.rotation)
+    t = ra @ np.array(b.translation) + np.array(a.translation)
+    r = ra @ rb
+    return Frame(tuple(float(v) for v in t), tuple(tuple(float(v) for v in row) for row in r))
+
+
+# ----------------------------------------------------------------------- entry points
+def load_osim(path: str | Path, *, marker_set: str | Path | None = None) -> Model:
+    """Read an OpenSim model; ``marker_set`` attaches a separate MarkerSet XML file.
+
+    Raises :class:`ModelError` (with file and line) for bad XML, unsupported
+    joints/functions, reverse joints, unknown bodies/coordinates/frames.
+    """
+    p = Path(path)
+    rd = XmlReader(p, ModelError)
+    root = parse_xml(p, ModelError)
+    if root.tag != "OpenSimDocument" or root.find("Model") is None:
+        raise rd.fail(root, f"not an OpenSim model: root element <{root.tag}>",
+                      "expected <OpenSimDocument Version=...><Model>")
+    version = _version(rd, root)
+    mel = root.find("Model")
+    try:
+        if version >= 40000:
+            parts = _Layout40(rd, mel).read()
+        elif version >= 20000:
+            parts = _Layout2x(rd, mel).read()
+        else:
+            raise rd.fail(root, f"OpenSim document version {version} is not supported",
+                          "open and re-save the model with OpenSim >= 2.0")
+        model = _assemble(rd, mel, version, *parts)
+    except ValueError as e:  # dataclass invariants (ranges, knots) not caught earlier
+        raise ModelError(str(e), path=p) from None
+    if marker_set is not None:
+        model = attach_marker_set(model, marker_set)
+    return model
+
+
+def load_marker_set(path: str | Path) -> tuple[Marker, ...]:
+    """Markers of an OpenSim MarkerSet file (``<body>`` or ``socket_parent_frame``).
+
+    Only body paths (``/bodyset/X``, ``/ground``) can be resolved without a model.
+    """
+    p = Path(path)
+    rd = XmlReader(p, ModelError)
+    root = parse_xml(p, ModelError)
+    ms = root if root.tag == "MarkerSet" else root.find("MarkerSet")
+    if ms is None:
+        raise rd.fail(root, "no <MarkerSet> in the file", "give an OpenSim MarkerSet XML file")
+
+    def body_path(text: str, el: El) -> tuple[str, Frame]:
+        parts = [s for s in text.split("/") if s not in ("", "..", ".")]
+        if len(parts) == 2 and parts[0] == "bodyset":
+            return parts[1], Frame()
+        if len(parts) == 1:
+            return parts[0], Frame()
+        raise rd.fail(el, f"cannot resolve frame {text!r} without the model",
+                      "attach markers to bodies (/bodyset/NAME)")
+
+    return tuple(_markers(rd, ms, body_path))
+
+
+def attach_marker_set(model: Model, path: str | Path) -> Model:
+    """Return ``model`` with the markers of a MarkerSet file (same names replaced).
+
+    Like OpenSim's ``Model::updateMarkerSet``: existing markers keep their place
+    and take the file's definition; new ones are appended.
+    """
+    new = load_marker_set(path)
+    seg = set(model.segment_index)
+    for m in new:
+        if m.segment not in seg:
+            raise ModelError(f"marker {m.name!r} is on body {m.segment!r}, which the model "
+                             f"{model.name!r} does not have", path=path, marker=m.name,
+                             fix="use a marker set made for this model")
+    by_name = {m.name: m for m in new}
+    kept = tuple(by_name.pop(m.name, m) for m in model.markers)
+    added = tuple(m for m in new if m.name in by_name)
+    meta = dict(model.metadata)
+    meta["marker_set"] = str(path)
+    return replace(model, markers=kept + added, metadata=meta)
+
+
+# ---------------------------------------------------------------------------- shared
+def _version(rd: XmlReader, root: El) -> int:
+    v = root.attrib.get("Version", "")
+    try:
+        return int(v)
+    except ValueError:
+        raise rd.fail(root, f"bad OpenSimDocument Version {v!r}",
+                      "the root element needs Version=\"40000\" or similar") from None
+
+
+def _function(rd: XmlReader, el: El) -> Function:
+    tag = el.tag
+    if tag == "Constant":
+        return Constant(rd.number(el, "value", 0.0))
+    if tag == "LinearFunction":
+        a, b = rd.floats(el.find("coefficients"), 2) if el.find("coefficients") is not None else (1.0, 0.0)
+        return Linear(a, b)
+    if tag in ("SimmSpline", "NaturalCubicSpline", "PiecewiseLinearFunction"):
+        x, y = rd.floats(rd.child(el, "x")), rd.floats(rd.child(el, "y"))
+        try:
+            return (PiecewiseLinear if tag == "PiecewiseLinearFunction" else Spline)(x, y)
+        except ValueError as e:
+            raise rd.fail(el, f"<{tag}>: {e}", "give as many x as y, x increasing") from None
+    if tag == "MultiplierFunction":
+        inner = _function_element(rd, el)
+        if inner is None:
+            raise rd.fail(el, "<MultiplierFunction> without an inner function")
+        return scale_function(_function(rd, inner), y=rd.number(el, "scale", 1.0))
+    raise rd.fail(el, f"unsupported function type <{tag}>", f"use {_SUPPORTED_FUNCTIONS}")
+
+
+def _function_element(rd: XmlReader, owner: El) -> El | None:
+    """4.0: a child with ``name="function"``; 2.x: a ``<function>`` wrapper."""
+    wrap = owner.find("function")
+    if wrap is not None:
+        kids = wrap.children
+        if len(kids) > 1:
+            raise rd.fail(wrap, "<function> holds more than one function")
+        return kids[0] if kids else None
+    for c in owner.children:
+        if c.attrib.get("name") == "function" or c.tag.endswith("Function") or c.tag in (
+                "Constant", "SimmSpline", "NaturalCubicSpline"):
+            return c
+    return None
+
+
+def _spatial_transform(rd: XmlReader, jel: El, jname: str, coords: set[str]) -> list[Transform]:
+    st = rd.child(jel, "SpatialTransform")
+    axes = {a.attrib.get("name"): a for a in st.findall("TransformAxis")}
+    out: list[Transform] = []
+    for name in ("translation1", "translation2", "translation3",
+                 "rotation1", "rotation2", "rotation3"):
+        ta = axes.get(name)
+        if ta is None:
+            continue  # OpenSim fills a missing axis with Constant 0
+        names = rd.text(ta, "coordinates", "").split()
+        if len(names) > 1:
+            raise rd.fail(ta, f"joint {jname!r} {name}: a TransformAxis driven by several "
+                          f"coordinates {names} is not supported",
+                          "express the coupling with one coordinate per axis")
+        coord = names[0] if names else None
+        if coord is not None and coord not in coords:
+            raise rd.fail(ta, f"joint {jname!r} {name}: unknown coordinate {coord!r}",
+                          f"define it in the joint's coordinates ({sorted(coords)})")
+        fel = _function_element(rd, ta)
+        f = _function(rd, fel) if fel is not None else (Linear() if coord else Constant())
+        if isinstance(f, Constant):
+            coord = None
+            if f.value == 0.0:
+                continue  # placeholder axis
+        elif coord is None:
+            raise rd.fail(ta, f"joint {jname!r} {name}: a non-constant function needs a "
+                          "coordinate", "name the coordinate in <coordinates>")
+        axis = rd.vec3(ta, "axis", _AXIS_DEFAULTS[name])
+        n = float(np.linalg.norm(axis))
+        if not n > 1e-12:
+            raise rd.fail(ta, f"joint {jname!r} {name}: zero axis")
+        kind = "rotation" if name.startswith("rotation") else "translation"
+        out.append(Transform(kind, tuple(v / n for v in axis), f, coord))  # type: ignore[arg-type]
+    return out
+
+
+def _transforms(rd: XmlReader, jel: El, jname: str, coord_names: list[str]) -> list[Transform]:
+    if jel.tag == "CustomJoint":
+        return _spatial_transform(rd, jel, jname, set(coord_names))
+    if jel.tag not in _SIMPLE_JOINTS:
+        raise rd.fail(jel, f"joint {jname!r}: unsupported joint type <{jel.tag}>",
+                      f"use CustomJoint or one of {sorted(_SIMPLE_JOINTS)}")
+    steps = _SIMPLE_JOINTS[jel.tag]
+    need = max((i for _, _, i in steps), default=-1) + 1
+    if len(coord_names) != need:
+        raise rd.fail(jel, f"joint {jname!r}: <{jel.tag}> needs {need} coordinates, "
+                      f"found {len(coord_names)}")
+    return [Transform(k, a, Linear(), coord_names[i]) for k, a, i in steps]  # type: ignore[arg-type]
+
+
+def _coordinate(rd: XmlReader, el: El, transforms: list[Transform], tag: str) -> Coordinate:
+    name = el.attrib.get("name", "")
+    lo, hi = rd.floats(el.find("range"), 2) if el.find("range") is not None else (-10.0, 10.0)
+    if lo > hi:
+        raise rd.fail(el, f"coordinate {name!r}: range min {lo} > max {hi}", "swap the values")
+    drives = [t for t in transforms if t.coordinate == name]
+    mt = rd.text(el, "motion_type", "").lower()
+    if any(t.kind == "translation" and t.is_dof for t in drives):
+        kind = "translational"
+    elif any(t.kind == "rotation" for t in drives):
+        kind = "rotational"
+    else:  # couples translations only, or drives nothing: trust the file
+        kind = "translational" if mt == "translational" or (not mt and drives) else "rotational"
+    return Coordinate(name, kind, rd.number(el, "default_value", 0.0), (lo, hi),
+                      rd.flag(el, "clamped", False), rd.flag(el, "locked", False))
+
+
+def _markers(rd: XmlReader, ms: El, resolve: Callable[[str, El], tuple[str, Frame]]):
+    objects = ms.find("objects")
+    for m in (objects.findall("Marker") if objects is not None else []):
+        name = m.attrib.get("name", "")
+        if m.find("socket_parent_frame") is not None:
+            seg, fr = resolve(rd.text(m, "socket_parent_frame"), m)
+        elif m.find("body") is not None:
+            seg, fr = rd.text(m, "body"), Frame()
+        else:
+            raise rd.fail(m, f"marker {name!r} names no body", marker=name)
+        loc = np.array(rd.vec3(m, "location", (0.0, 0.0, 0.0)))
+        off = np.array(fr.rotation) @ loc + np.array(fr.translation)
+        yield Marker(name, seg, tuple(float(v) for v in off), fixed=rd.flag(m, "fixed", False))
+
+
+def _assemble(rd, mel, version, segments, joints, coords, markers, line_of) -> Model:
+    seg_names = {s.name for s in segments}
+    for j in joints:
+        for s in (j.parent, j.child):
+            if s not in seg_names:
+                raise ModelError(f"joint {j.name!r} names unknown body {s!r}", path=rd.path,
+                                 line=line_of.get(j.name), fix="define the body in <BodySet>")
+    for m in markers:
+        if m.segment not in seg_names:
+            raise ModelError(f"marker {m.name!r} is on unknown body {m.segment!r}",
+                             path=rd.path, line=line_of.get("marker:" + m.name), marker=m.name,
+                             fix="attach it to a body of the model")
+    cs = mel.find("ConstraintSet")
+    if cs is not None and cs.find("objects") is not None and cs.find("objects").children:
+        rd.warn(f"{len(cs.find('objects').children)} constraint(s) ignored: the pipeline "
+                "models kinematic trees only")
+    try:
+        ordered = order_joints(joints, segments[0].name, source=rd.path)
+        model = Model(mel.attrib.get("name", Path(rd.path).stem), tuple(segments), ordered,
+                      tuple(coords), tuple(markers), source=rd.path,
+                      metadata={"format": "osim", "document_version": version,
+                                "warnings": tuple(rd.warnings)})
+        check_model(model)
+    except PipelineError:
+        raise
+    except ValueError as e:
+        raise ModelError(str(e), path=rd.path, fix="names must be unique") from None
+    for w in rd.warnings:
+        log.warning("%s: %s", rd.path, w)
+    return model
+
+
+def _check_reverse(rd: XmlReader, jel: El, name: str) -> None:
+    if jel.find("reverse") is not None and rd.flag(jel, "reverse", False):
+        raise rd.fail(jel, f"joint {name!r} is reversed (<reverse>true</reverse>): unsupported",
+                      "re-author the joint from parent to child")
+
+
+# ----------------------------------------------------------------------- 4.0 layout
+class _Layout40:
+    def __init__(self, rd: XmlReader, mel: El) -> None:
+        self.rd, self.mel = rd, mel
+        g = mel.find("Ground")
+        self.ground = g.attrib.get("name", "ground") if g is not None else "ground"
+        self.bodies: dict[str, str] = {"/" + self.ground: self.ground}  # path -> body
+        self.frames: dict[str, El] = {}  # path -> PhysicalOffsetFrame
+
+    def _register_frames(self, owner: str, container: El | None) -> None:
+        for f in (container.findall("PhysicalOffsetFrame") if container is not None else []):
+            self.frames[f"{owner}/{f.attrib.get('name', '')}"] = f
+
+    def resolve(self, text: str, owner: str, el: El, depth: int = 0) -> tuple[str, Frame]:
+        """Body and offset (body <- frame) of a frame path relative to ``owner``."""
+        parts = ([] if text.startswith("/") else owner.strip("/").split("/")) + text.split("/")
+        norm: list[str] = []
+        for s in parts:
+            if s == "..":
+                if not norm:
+                    raise self.rd.fail(el, f"frame path {text!r} leaves the model")
+                norm.pop()
+            elif s not in ("", "."):
+                norm.append(s)
+        path = "/" + "/".join(norm)
+        if path in self.bodies:
+            return self.bodies[path], Frame()
+        f = self.frames.get(path)
+        if f is None or depth > 32:
+            raise self.rd.fail(el, f"unknown frame {text!r} (resolved to {path})",
+                               "name a body (/bodyset/NAME), /ground or an offset frame")
+        seg, outer = self.resolve(self.rd.text(f, "socket_parent"), path, f, depth + 1)
+        own = Frame.from_xyz_euler(self.rd.vec3(f, "translation", (0.0, 0.0, 0.0)),
+                                   self.rd.vec3(f, "orientation", (0.0, 0.0, 0.0)))
+        return seg, compose(outer, own)
+
+    def read(self):
+        rd, mel = self.rd, self.mel
+        segments = [Segment(self.ground)]
+        self._register_frames("", mel.find("components"))
+        bodies = rd.child(mel, "BodySet").find("objects")
+        for b in (bodies.findall("Body") if bodies is not None else []):
+            name = b.attrib.get("name", "")
+            self.bodies[f"/bodyset/{name}"] = name
+            self._register_frames(f"/bodyset/{name}", b.find("components"))
+            segments.append(Segment(name, mass=rd.number(b, "mass", 0.0)))
+        jset = rd.child(mel, "JointSet").find("objects")
+        jels = jset.children if jset is not None else []
+        for jel in jels:
+            jpath = f"/jointset/{jel.attrib.get('name', '')}"
+            self._register_frames(jpath, jel.find("frames"))
+        joints, coords, line_of = [], [], {}
+        for jel in jels:
+            name = jel.attrib.get("name", "")
+            _check_reverse(rd, jel, name)
+            jpath = f"/jointset/{name}"
+            parent, pf = self.resolve(rd.text(jel, "socket_parent_frame"), jpath, jel)
+            child, cf = self.resolve(rd.text(jel, "socket_child_frame"), jpath, jel)
+            cel = jel.find("coordinates")
+            cels = cel.findall("Coordinate") if cel is not None else []
+            steps = _transforms(rd, jel, name, [c.attrib.get("name", "") for c in cels])
+            coords += [_coordinate(rd, c, steps, jel.tag) for c in cels]
+            joints.append(Joint(name, parent, child, tuple(steps), pf, cf))
+            line_of[name] = jel.line
+        markers = []
+        ms = mel.find("MarkerSet")
+        if ms is not None:
+            for m in _markers(rd, ms, lambda t, el: self.resolve(
+                    t, "/markerset/" + el.attrib.get("name", ""), el)):
+                markers.append(m)
+            for m in (ms.find("objects").children if ms.find("objects") is not None else []):
+                line_of["marker:" + m.attrib.get("name", "")] = m.line
+        return segments, joints, coords, markers, line_of
+
+
+# --------------------------------------------------------------------- 2.x/3.x layout
+class _Layout2x:
+    def __init__(self, rd: XmlReader, mel: El) -> None:
+        self.rd, self.mel = rd, mel
+
+    def read(self):
+        rd = self.rd
+        bodies = rd.child(rd.child(self.mel, "BodySet"), "objects").findall("Body")
+        roots = [b for b in bodies if not (b.find("Joint") is not None and b.find("Joint").children)]
+        if len(roots) != 1:
+            raise rd.fail(self.mel.find("BodySet"),
+                          f"expected exactly one body without a joint (ground), found "
+                          f"{[b.attrib.get('name') for b in roots]}",
+                          "give every body except ground a <Joint>")
+        ground = roots[0]
+        segments = [Segment(ground.attrib.get("name", "ground"))]
+        joints, coords, line_of = [], [], {}
+        for b in bodies:
+            if b is ground:
+                continue
+            child = b.attrib.get("name", "")
+            segments.append(Segment(child, mass=rd.number(b, "mass", 0.0)))
+            jel = b.find("Joint").children[0]
+            name = jel.attrib.get("name", "")
+            _check_reverse(rd, jel, name)
+            cset = jel.find("CoordinateSet")
+            objs = cset.find("objects") if cset is not None else None
+            cels = objs.findall("Coordinate") if objs is not None else []
+            steps = _transforms(rd, jel, name, [c.attrib.get("name", "") for c in cels])
+            coords += [_coordinate(rd, c, steps, jel.tag) for c in cels]
+            zero = (0.0, 0.0, 0.0)
+            pf = Frame.from_xyz_euler(rd.vec3(jel, "location_in_parent", zero),
+                                      rd.vec3(jel, "orientation_in_parent", zero))
+            cf = Frame.from_xyz_euler(rd.vec3(jel, "location", zero),
+                                      rd.vec3(jel, "orientation", zero))
+            joints.append(Joint(name, rd.text(jel, "parent_body"), child, tuple(steps), pf, cf))
+            line_of[name] = jel.line
+        markers = []
+        ms = self.mel.find("MarkerSet")
+        if ms is not None:
+            markers = list(_markers(rd, ms, lambda t, el: (t, Frame())))
+            for m in (ms.find("objects").children if ms.find("objects") is not None else []):
+                line_of["marker:" + m.attrib.get("name", "")] = m.line
+        return segments, joints, coords, markers, line_of

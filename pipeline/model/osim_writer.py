@@ -1,0 +1,393 @@
+"""Write a (scaled) :class:`~pipeline.model.spec.Model` as an OpenSim 4.0 ``.osim``.
+
+Mapping (docs/osim.md has the details and the reasons):
+
+* Each joint's step sequence is cut into **chunks** that one CustomJoint can
+  express: up to three pairwise non-collinear translations, then up to three
+  pairwise non-collinear rotations (CustomJoint applies its translations, in the
+  parent joint frame, before its rotations).  A step that does not fit starts a new
+  chunk, e.g. a SIMM ``r1 r3 r2 t`` joint or four rotations.  Chunk k > 1 hangs
+  from a **massless intermediate body** ``<joint>_link<k-1>`` through the joint
+  ``<joint>_<k>``; the first keeps the joint's name and parent frame, the last
+  carries the child frame.  A chunk without any coordinate-driven step is folded
+  into the next joint's parent offset frame; a joint with no driven step at all
+  becomes a WeldJoint.
+* Unused TransformAxis slots get Constant 0 and axes chosen non-collinear with the
+  used ones (OpenSim rejects collinear axes even on placeholders).
+* OpenSim lets a coordinate drive only its own joint.  A coordinate is owned by
+  the first written joint that uses it as a plain DOF (else the first that uses it);
+  any other joint it drives gets a dependent coordinate ``<joint>_<coordinate>``
+  tied to it by an identity ``CoordinateCouplerConstraint`` (the step's own
+  function stays on the TransformAxis).
+* Scaling (``scale (Nseg, 3)``, ``offsets (M, 3)``) is baked into the geometry by
+  :func:`pipeline.model.scaling.scaled_model` (spec.py's rule), so OpenSim sees
+  plain numbers, no MultiplierFunctions.
+* Bodies without a mass get 1 kg and a 0.01 kg m^2 diagonal inertia (placeholders:
+  the pipeline is kinematic); intermediate bodies are massless.  ``template``
+  (a 4.0 ``.osim``) supplies mass, mass centre (scaled), inertia and display
+  geometry (scale factors multiplied) for bodies of the same name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ModelError
+from .spec import Constant, Frame, Function, Linear, Model, PiecewiseLinear, Spline, Transform
+
+__all__ = ["write_osim", "OsimWriteResult", "euler_xyz"]
+
+@dataclass(frozen=True)
+class OsimWriteResult:
+    """What :func:`write_osim` wrote.
+
+    ``dependent`` maps each added dependent coordinate to the (written) model
+    coordinate it mirrors; ``links`` names the intermediate bodies; ``renamed``
+    maps original names to the names written (OpenSim forbids whitespace and
+    ``\\ / * +``); ``warnings`` what could not be carried over (also logged).
+    """
+
+    path: Path
+    dependent: dict[str, str]
+    links: tuple[str, ...]
+    renamed: dict[str, str]
+    warnings: tuple[str, ...]
+
+
+def euler_xyz(rotation) -> tuple[float, float, float]:
+    """Body-fixed X-Y-Z angles ``(a, b, c)`` with ``R = Rx(a) Ry(b) Rz(c)`` (3x3 -> radians)."""
+    R = np.asarray(rotation, dtype=np.float64)
+    b = math.asin(max(-1.0, min(1.0, R[0, 2])))
+    if abs(R[0, 2]) < 1.0 - 1e-12:
+        return math.atan2(-R[1, 2], R[2, 2]), b, math.atan2(-R[0, 1], R[0, 0])
+    return math.atan2(R[2, 1], R[1, 1]), b, 0.0  # gimbal lock: fold c into a
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def _vec(v) -> str:
+    return " ".join(_num(x) for x in v)
+
+
+def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrib) -> ET.Element:
+    el = ET.SubElement(parent, tag, attrib)
+    if text is not None:
+        el.text = text
+    return el
+
+
+def _function(parent: ET.Element, f: Function) -> None:
+    if isinstance(f, Constant):
+        _sub(_sub(parent, "Constant", name="function"), "value", _num(f.value))
+    elif isinstance(f, Linear):
+        _sub(_sub(parent, "LinearFunction", name="function"), "coefficients",
+             f"{_num(f.slope)} {_num(f.intercept)}")
+    elif isinstance(f, (Spline, PiecewiseLinear)):
+        el = _sub(parent, "SimmSpline" if isinstance(f, Spline) else "PiecewiseLinearFunction",
+                  name="function")
+        _sub(el, "x", _vec(f.x))
+        _sub(el, "y", _vec(f.y))
+    else:  # pragma: no cover - spec.Function is closed
+        raise TypeError(f)
+
+
+def _step_frame(steps: list[Transform]) -> Frame:
+    """The rigid transform of constant steps applied in order."""
+    M = np.eye(4)
+    for t in steps:
+        a, v = np.asarray(t.unit_axis), t.function.value  # type: ignore[union-attr]
+        S = np.eye(4)
+        if t.kind == "rotation":
+            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            S[:3, :3] = np.eye(3) + math.sin(v) * K + (1 - math.cos(v)) * K @ K
+        else:
+            S[:3, 3] = a * v
+        M = M @ S
+    return _frame_of(M)
+
+
+def _frame_of(M: np.ndarray) -> Frame:
+    return Frame(tuple(float(x) for x in M[:3, 3]),
+                 tuple(tuple(float(x) for x in row) for row in M[:3, :3]))
+
+
+def _matrix(f: Frame) -> np.ndarray:
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = np.array(f.rotation), f.translation
+    return M
+
+
+def _collinear(a, axes) -> bool:
+    return any(np.linalg.norm(np.cross(a, b)) < 1e-5 for b in axes)
+
+
+def _chunks(steps: tuple[Transform, ...]) -> list[list[Transform]]:
+    out: list[list[Transform]] = []
+    cur: list[Transform] = []
+    for t in steps:
+        if isinstance(t.function, Constant) and t.function.value == 0.0:
+            continue  # identity
+        trans = [s.unit_axis for s in cur if s.kind == "translation"]
+        rots = [s.unit_axis for s in cur if s.kind == "rotation"]
+        if t.kind == "translation":
+            full = bool(rots) or len(trans) == 3 or _collinear(t.unit_axis, trans)
+        else:
+            full = len(rots) == 3 or _collinear(t.unit_axis, rots)
+        if full:
+            out.append(cur)
+            cur = []
+        cur.append(t)
+    if cur:
+        out.append(cur)
+    return out
+
+
+def _complete(axes: list) -> list:
+    """Extend 0-3 pairwise non-collinear unit axes to three independent ones."""
+    axes = [np.asarray(a, dtype=np.float64) for a in axes]
+    if not axes:
+        return [np.eye(3)[i] for i in range(3)]
+    if len(axes) == 1:
+        e = np.eye(3)[int(np.argmin(np.abs(axes[0])))]
+        c = np.cross(axes[0], e)
+        axes.append(c / np.linalg.norm(c))
+    if len(axes) == 2:
+        c = np.cross(axes[0], axes[1])
+        axes.append(c / np.linalg.norm(c))
+    return axes
+
+
+def _valid_names(model: Model, path: Path) -> tuple[Model, dict[str, str], list[str]]:
+    """Replace characters OpenSim rejects in names (whitespace, \\ / * +) by ``_``."""
+    renamed: dict[str, str] = {}
+    warnings: list[str] = []
+
+    def fix(what: str, name: str, table: dict[str, str]) -> str:
+        new = re.sub(r"[\s\\/*+]", "_", name)
+        if not new:
+            raise ModelError(f"{what} with an empty name", path=path)
+        if new != name:
+            renamed[name] = new
+            warnings.append(f"{what} {name!r} written as {new!r} (OpenSim forbids "
+                            "whitespace and \\ / * + in names)")
+        if new in table.values() and table.get(name) != new:
+            raise ModelError(f"{what} names {name!r} and another one both become {new!r}",
+                             path=path, fix="rename one of them")
+        table[name] = new
+        return new
+
+    seg: dict[str, str] = {}
+    crd: dict[str, str] = {}
+    jnt: dict[str, str] = {}
+    mrk: dict[str, str] = {}
+    segments = tuple(replace(x, name=fix("segment", x.name, seg)) for x in model.segments)
+    coords = tuple(replace(x, name=fix("coordinate", x.name, crd)) for x in model.coordinates)
+    joints = tuple(replace(
+        j, name=fix("joint", j.name, jnt), parent=seg[j.parent], child=seg[j.child],
+        transforms=tuple(replace(t, coordinate=crd.get(t.coordinate) if t.coordinate else None,
+                                 fallbacks=tuple(crd[f] for f in t.fallbacks))
+                         for t in j.transforms)) for j in model.joints)
+    markers = tuple(replace(m, name=fix("marker", m.name, mrk), segment=seg[m.segment])
+                    for m in model.markers)
+    name = re.sub(r"[\s\\/*+]", "_", model.name) or "model"
+    return (replace(model, name=name, segments=segments, coordinates=coords, joints=joints,
+                    markers=markers), renamed, warnings)
+
+
+def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
+               template: str | Path | None = None) -> OsimWriteResult:
+    """Write ``model`` (optionally scaled) as a 4.0 ``.osim`` that OpenSim 4.6 loads.
+
+    ``scale (Nseg, 3)`` per-segment factors and ``offsets (M, 3)`` marker offsets
+    in the scaled segment frames follow :func:`pipeline.model.scaling.scaled_model`.
+    Returns an :class:`OsimWriteResult`.  The file is written atomically.
+    """
+    import logging
+
+    from .scaling import scaled_model
+
+    p = Path(path)
+    if scale is not None or offsets is not None:
+        s = np.ones((len(model.segments), 3)) if scale is None else np.asarray(scale, float)
+        try:
+            model = scaled_model(model, s, offsets, name=model.name)
+        except ValueError as e:
+            raise ModelError(f"cannot scale model {model.name!r}: {e}", path=p) from None
+    else:
+        s = np.ones((len(model.segments), 3))
+    model, renamed, warnings = _valid_names(model, p)
+    root_name = model.segments[0].name
+    seg_ix = model.segment_index
+
+    def frame_path(seg: str) -> str:
+        return "/ground" if seg == root_name else f"/bodyset/{seg}"
+
+    # 1. cut joints into CustomJoint-sized pieces: (name, parent, child, steps, pframe, cframe)
+    pieces: list[tuple[str, str, str, list[Transform], Frame, Frame]] = []
+    links: list[str] = []
+    for j in model.joints:
+        chunks = _chunks(j.transforms)
+        driven = [c for c in chunks if any(t.coordinate is not None for t in c)]
+        pending = _matrix(j.parent_frame)
+        parent, k = j.parent, 0
+        for n, c in enumerate(chunks):
+            if not any(t.coordinate is not None for t in c):
+                pending = pending @ _matrix(_step_frame(c))
+                continue
+            k += 1
+            last = c is driven[-1]
+            child = j.child if last else f"{j.name}_link{k}"
+            if not last:
+                links.append(child)
+            tail = Frame()
+            if last:  # constants after the last driven chunk, folded into the child frame
+                rest = [t for cc in chunks[n + 1:] for t in cc]
+                tail = _step_frame(rest) if rest else Frame()
+                tail = _frame_of(_matrix(j.child_frame) @ np.linalg.inv(_matrix(tail)))
+            pieces.append((j.name if k == 1 else f"{j.name}_{k}", parent, child, c,
+                           _frame_of(pending), tail))
+            pending, parent = np.eye(4), child
+        if not driven:
+            pieces.append((j.name, j.parent, j.child, [], _frame_of(pending), j.child_frame))
+        for t in j.transforms:
+            if t.fallbacks:
+                warnings.append(f"joint {j.name!r}: fallbacks {t.fallbacks} of {t.coordinate!r} "
+                                "are not expressible in OpenSim; written with all "
+                                "coordinates free")
+                break
+
+    # 2. coordinate ownership: first piece using it as a DOF, else first using it
+    owner: dict[str, str] = {}
+    for want_dof in (True, False):
+        for name, _, _, steps, _, _ in pieces:
+            for t in steps:
+                if t.coordinate and t.coordinate not in owner and (t.is_dof or not want_dof):
+                    owner[t.coordinate] = name
+    coords = {c.name: c for c in model.coordinates}
+    unused = [c for c in coords if c not in owner]
+    if unused:
+        warnings.append(f"coordinates that drive nothing are not written: {unused}")
+    dependent: dict[str, str] = {}
+
+    # 3. XML
+    doc = ET.Element("OpenSimDocument", Version="40000")
+    mel = _sub(doc, "Model", name=model.name)
+    _sub(mel, "credits", f"written by mocap-pipeline from {model.source or model.name}")
+    _sub(mel, "length_units", "meters")
+    _sub(mel, "force_units", "N")
+    _sub(mel, "gravity", "0 -9.8066499999999994 0")
+    _sub(mel, "Ground", name="ground")
+    bodies = _sub(_sub(mel, "BodySet", name="bodyset"), "objects")
+    tmpl = _template_bodies(template, p) if template is not None else {}
+    for seg in model.segments[1:]:
+        b = _sub(bodies, "Body", name=seg.name)
+        si = s[seg_ix[seg.name]]
+        if seg.name in tmpl:
+            _copy_template(b, tmpl[seg.name], si)
+        else:
+            _sub(b, "mass", _num(seg.mass if seg.mass is not None else 1.0))
+            _sub(b, "mass_center", "0 0 0")
+            _sub(b, "inertia", "0.01 0.01 0.01 0 0 0")
+    for name in links:
+        b = _sub(bodies, "Body", name=name)
+        _sub(b, "mass", "0")
+        _sub(b, "mass_center", "0 0 0")
+        _sub(b, "inertia", "0 0 0 0 0 0")
+    jobj = _sub(_sub(mel, "JointSet", name="jointset"), "objects")
+    for name, parent, child, steps, pf, cf in pieces:
+        jel = _sub(jobj, "CustomJoint" if steps else "WeldJoint", name=name)
+        _sub(jel, "socket_parent_frame", f"{parent}_offset")
+        _sub(jel, "socket_child_frame", f"{child}_offset")
+        local: dict[str, str] = {}  # model coordinate -> name in this joint
+        trans = [t for t in steps if t.kind == "translation"]
+        rots = [t for t in steps if t.kind == "rotation"]
+        for t in rots + trans:  # SpatialTransform's coordinate order (rotation1 .. translation3)
+            c = t.coordinate
+            if c is not None and c not in local:
+                local[c] = c if owner[c] == name else f"{name}_{c}"
+                if local[c] != c:
+                    dependent[local[c]] = c
+        if steps:
+            cel = _sub(jel, "coordinates")
+            for c, lname in local.items():
+                _coordinate(cel, coords[c], lname, lname != c)
+        frames = _sub(jel, "frames")
+        for fname, seg, fr in ((f"{parent}_offset", parent, pf), (f"{child}_offset", child, cf)):
+            fe = _sub(frames, "PhysicalOffsetFrame", name=fname)
+            _sub(fe, "socket_parent", frame_path(seg))
+            _sub(fe, "translation", _vec(fr.translation))
+            _sub(fe, "orientation", _vec(euler_xyz(fr.rotation)))
+        if steps:
+            st = _sub(jel, "SpatialTransform")
+            for kind, used in (("rotation", rots), ("translation", trans)):
+                axes = _complete([t.unit_axis for t in used])
+                for i in range(3):
+                    ta = _sub(st, "TransformAxis", name=f"{kind}{i + 1}")
+                    t = used[i] if i < len(used) else None
+                    _sub(ta, "coordinates", local[t.coordinate] if t and t.coordinate else "")
+                    _sub(ta, "axis", _vec(axes[i]))
+                    _function(ta, t.function if t else Constant(0.0))
+    cons = _sub(_sub(mel, "ConstraintSet", name="constraintset"), "objects")
+    for dep, ind in dependent.items():
+        ce = _sub(cons, "CoordinateCouplerConstraint", name=f"{dep}_coupler")
+        fe = _sub(ce, "coupled_coordinates_function")
+        _sub(_sub(fe, "LinearFunction"), "coefficients", "1 0")
+        _sub(ce, "independent_coordinate_names", ind)
+        _sub(ce, "dependent_coordinate_name", dep)
+    mobj = _sub(_sub(mel, "MarkerSet", name="markerset"), "objects")
+    for m in model.markers:
+        me = _sub(mobj, "Marker", name=m.name)
+        _sub(me, "socket_parent_frame", frame_path(m.segment))
+        _sub(me, "location", _vec(m.offset))
+        _sub(me, "fixed", "true" if m.fixed else "false")
+    ET.indent(doc, space="\t")
+    tmp = p.with_name(p.name + ".tmp")
+    ET.ElementTree(doc).write(tmp, encoding="UTF-8", xml_declaration=True)
+    os.replace(tmp, p)
+    log = logging.getLogger(__name__)
+    for w in warnings:
+        log.warning("%s: %s", p, w)
+    return OsimWriteResult(p, dependent, tuple(links), renamed, tuple(warnings))
+
+
+def _coordinate(parent: ET.Element, c, name: str, dependent: bool) -> None:
+    el = _sub(parent, "Coordinate", name=name)
+    _sub(el, "default_value", _num(c.default))
+    _sub(el, "default_speed_value", "0")
+    _sub(el, "range", f"{_num(c.range[0])} {_num(c.range[1])}")
+    _sub(el, "clamped", "false" if dependent else str(c.clamped).lower())
+    _sub(el, "locked", "false" if dependent else str(c.locked).lower())
+    _sub(el, "is_free_to_satisfy_constraints", "true" if dependent else "false")
+
+
+def _template_bodies(template: str | Path, out: Path) -> dict[str, ET.Element]:
+    try:
+        root = ET.parse(template).getroot()
+    except (OSError, ET.ParseError) as e:
+        raise ModelError(f"cannot read template model: {e}", path=template) from None
+    if not root.get("Version", "0").isdigit() or int(root.get("Version", "0")) < 40000:
+        raise ModelError("the template must be a 4.0 .osim (OpenSimDocument Version >= 40000)",
+                         path=template, fix="open and re-save it with OpenSim 4")
+    return {b.get("name"): b for b in root.iterfind("./Model/BodySet/objects/Body")}
+
+
+def _copy_template(dst: ET.Element, src: ET.Element, s: np.ndarray) -> None:
+    for tag in ("mass", "mass_center", "inertia", "attached_geometry"):
+        el = src.find(tag)
+        if el is None:
+            continue
+        el = ET.fromstring(ET.tostring(el))  # deep copy
+        if tag == "mass_center":
+            el.text = _vec(np.array([float(v) for v in el.text.split()]) * s)
+        for sf in el.iter("scale_factors"):
+            sf.text = _vec(np.array([float(v) for v in sf.text.split()]) * s)
+        dst.append(el)

@@ -1,0 +1,136 @@
+"""OpenSim as a test oracle: always on copies, always from a temporary directory.
+
+OpenSim writes ``opensim.log`` into its working directory and may write next to a
+model, so every helper here copies its inputs into ``tmpdir`` and runs there.
+Imported by tests as ``from tests.opensim_util import ...``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import opensim
+
+__all__ = ["working_dir", "copy_into", "OsimOracle", "run_opensim_ik"]
+
+opensim.Logger.setLevelString("error")
+
+
+@contextlib.contextmanager
+def working_dir(path: str | Path) -> Iterator[Path]:
+    """chdir to ``path`` for the block (OpenSim's log lands there), then back."""
+    old = os.getcwd()
+    os.chdir(path)
+    try:
+        yield Path(path)
+    finally:
+        os.chdir(old)
+
+
+def copy_into(src: str | Path, tmpdir: str | Path, name: str | None = None) -> Path:
+    """Copy ``src`` into ``tmpdir`` (geometry files are not needed) and return the copy."""
+    dst = Path(tmpdir) / (name or Path(src).name)
+    if not (dst.exists() and dst.resolve() == Path(src).resolve()):
+        shutil.copyfile(src, dst)
+    return dst
+
+
+class OsimOracle:
+    """An OpenSim model loaded once from a copy in ``tmpdir``; poses set by name.
+
+    Coordinates are unlocked and unclamped in the oracle's state, so positions
+    are pure forward kinematics of the values given.
+
+    ``marker_names`` / ``body_names`` follow OpenSim's set order.
+    """
+
+    def __init__(self, model_path: str | Path, tmpdir: str | Path) -> None:
+        self.tmpdir = Path(tmpdir)
+        copy = copy_into(model_path, self.tmpdir)
+        with working_dir(self.tmpdir):
+            self.model = opensim.Model(str(copy))
+            self.state = self.model.initSystem()
+        cs = self.model.getCoordinateSet()
+        self.coordinate_names = tuple(cs.get(i).getName() for i in range(cs.getSize()))
+        for i in range(cs.getSize()):  # an FK oracle: any value, as given
+            cs.get(i).setLocked(self.state, False)
+            cs.get(i).setClamped(self.state, False)
+        ms = self.model.getMarkerSet()
+        self.marker_names = tuple(ms.get(i).getName() for i in range(ms.getSize()))
+        bs = self.model.getBodySet()
+        self.body_names = tuple(bs.get(i).getName() for i in range(bs.getSize()))
+
+    def _set(self, names: Sequence[str], q: np.ndarray) -> None:
+        cs = self.model.getCoordinateSet()
+        for n, v in zip(names, q):
+            # enforce_constraints=False: set raw values (no clamping, no assembly)
+            cs.get(n).setValue(self.state, float(v), False)
+        self.model.realizePosition(self.state)
+
+    def markers(self, names: Sequence[str], q: np.ndarray) -> np.ndarray:
+        """Marker positions in ground ``(B, M, 3)`` for ``q (B, C)`` given per coordinate name."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        ms = self.model.getMarkerSet()
+        out = np.empty((q.shape[0], ms.getSize(), 3))
+        for b in range(q.shape[0]):
+            self._set(names, q[b])
+            for k in range(ms.getSize()):
+                out[b, k] = ms.get(k).getLocationInGround(self.state).to_numpy()
+        return out
+
+    def bodies(self, names: Sequence[str], q: np.ndarray) -> np.ndarray:
+        """Body poses ``(B, Nbody, 4, 4)`` (ground <- body) in OpenSim's body-set order."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        bs = self.model.getBodySet()
+        out = np.zeros((q.shape[0], bs.getSize(), 4, 4))
+        for b in range(q.shape[0]):
+            self._set(names, q[b])
+            for k in range(bs.getSize()):
+                X = bs.get(k).getTransformInGround(self.state)
+                R = X.R()
+                out[b, k, :3, :3] = [[R.get(i, j) for j in range(3)] for i in range(3)]
+                out[b, k, :3, 3] = X.p().to_numpy()
+                out[b, k, 3, 3] = 1.0
+        return out
+
+
+def run_opensim_ik(model_path: str | Path, trc_path: str | Path, setup_xml: str | Path,
+                   time_range: tuple[float, float], tmpdir: str | Path
+                   ) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    """Run OpenSim's InverseKinematicsTool on copies; return ``(time (F,), names, q_deg (F, C))``.
+
+    The setup's task set (inline or ``file=``), weights, accuracy and constraint
+    weight are used as written; model, marker file, time range and output are
+    replaced by the arguments.  Rotational columns are in degrees, translations in
+    metres (the IK tool's output convention).
+    """
+    from pipeline.io.mot import read_motion
+    from pipeline.io.opensim_setup import read_ik_setup
+
+    tmp = Path(tmpdir)
+    setup = read_ik_setup(setup_xml)
+    setup_copy = copy_into(setup_xml, tmp)
+    if setup.tasks.source is not None:
+        copy_into(setup.tasks.source, tmp)
+    model = copy_into(model_path, tmp)
+    trc = copy_into(trc_path, tmp)
+    out = tmp / "opensim_ik.mot"
+    with working_dir(tmp):
+        tool = opensim.InverseKinematicsTool(str(setup_copy))
+        tool.set_model_file(str(model))
+        tool.setMarkerDataFileName(str(trc))
+        tool.setStartTime(float(time_range[0]))
+        tool.setEndTime(float(time_range[1]))
+        tool.setResultsDir(str(tmp))
+        tool.setOutputMotionFileName(str(out))
+        tool.set_report_errors(False)
+        tool.set_report_marker_locations(False)
+        if not tool.run():
+            raise RuntimeError(f"OpenSim IK failed for {model_path} / {trc_path}")
+    mot = read_motion(out)
+    return mot.time, mot.names, mot.values
