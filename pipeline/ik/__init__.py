@@ -1,1 +1,6 @@
-"""ik package."""
+"""Batched marker inverse kinematics (Gauss-Newton / Levenberg-Marquardt on CPU)."""
+
+from .api import CoordinateTask, IKOptions, solve_ik
+from .result import IKResult
+
+__all__ = ["solve_ik", "IKOptions", "IKResult", "CoordinateTask"]

@@ -142,10 +142,27 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         step = -torch.cholesky_solve(gs.unsqueeze(-1), L).squeeze(-1)
         step = torch.where(good.unsqueeze(-1), step, torch.zeros_like(step))
         qt = torch.minimum(torch.maximum(q + step, lo_), hi_)
+        hit = (qt != q + step) & ~held
+        if bool(hit.any()):
+            # coordinates that hit a bound stay there; re-solve the others (projected step)
+            dh = torch.where(hit, qt - q, torch.zeros_like(q))
+            held2 = held | hit
+            keep2 = (~held2).to(dt)
+            Hs2 = H * keep2.unsqueeze(1) * keep2.unsqueeze(2) + torch.diag_embed(held2.to(dt))
+            gs2 = (g + (H @ dh.unsqueeze(-1)).squeeze(-1)) * keep2
+            Hd2 = Hs2 + lam.view(n, 1, 1) * torch.diag_embed(Hs2.diagonal(dim1=1, dim2=2).clamp_min(1e-12))
+            L2, info2 = torch.linalg.cholesky_ex(Hd2)
+            ok2 = (info2 == 0) & hit.any(-1)
+            L2 = torch.where(ok2.view(n, 1, 1), L2, eye)
+            s2 = -torch.cholesky_solve(gs2.unsqueeze(-1), L2).squeeze(-1) + dh
+            qt = torch.where(ok2.unsqueeze(-1), torch.minimum(torch.maximum(q + s2, lo_), hi_), qt)
         step = qt - q
-        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n))
+        Hk = H * keep.unsqueeze(1) * keep.unsqueeze(2)
+        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hk @ step.unsqueeze(-1)).view(n))
         small_g = gs.abs().amax(-1) <= opt.gtol
-        tiny = good & ((pred <= opt.ftol * E) | small_g | (step.abs().amax(-1) <= opt.xtol * 1e-3))
+        tiny = good & (pred >= 0) & ((pred <= opt.ftol * E) | small_g
+                                     | (step.abs().amax(-1) <= opt.xtol * 1e-3))
+        good = good & (pred > 0)
         Ht, gt, Et = linearise(qt, Y, Wn, Sc, Of, Tr, Dr)
         iters += 1
         accept = good & (Et < E)

@@ -1,0 +1,264 @@
+"""``solve_ik``: marker IK for S subjects x F frames as one batch of S*F frames."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, fields
+from typing import Mapping
+
+import torch
+
+from ..errors import ConfigError, SolverError
+from ..model.compile import CompiledModel, compile_model
+from ..model.kinematics import fk
+from ..model.spec import Model
+from .init import initial_guess
+from .result import IKResult
+from .solver import LMOptions, solve_frames
+from .structure import ik_structure
+
+__all__ = ["IKOptions", "CoordinateTask", "solve_ik"]
+
+log = logging.getLogger(__name__)
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+@dataclass(frozen=True)
+class CoordinateTask:
+    """Pull coordinate ``name`` towards ``value`` (None = its default) with ``weight``."""
+
+    name: str
+    weight: float
+    value: float | None = None
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    """Settings of the ``[ik]`` config section (all optional).
+
+    dtype: "float64" (default) or "float32"; tolerances default per dtype
+    (float64: xtol 1e-6 rad, ftol 1e-10; float32: xtol 1e-4, ftol 1e-6).
+    warm_start: also solve every frame from the previous frame's solution and
+    keep the better one; frames whose two solutions differ by more than
+    ``disagreement_deg`` are flagged.  chunk: frames per solver batch (memory bound).
+    """
+
+    dtype: str = "float64"
+    max_iterations: int = 60
+    xtol: float | None = None
+    ftol: float | None = None
+    lambda0: float = 1e-3
+    chunk: int = 10_000
+    warm_start: bool = False
+    disagreement_deg: float = 5.0
+    min_markers: int = 3
+    observability: float = 1e-9
+    marker_weights: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.dtype not in _DTYPES:
+            raise ConfigError(f"[ik] dtype must be one of {sorted(_DTYPES)}, not {self.dtype!r}")
+        for name in ("max_iterations", "chunk", "min_markers"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ConfigError(f"[ik] {name} must be a positive integer")
+        for name in ("xtol", "ftol"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ConfigError(f"[ik] {name} must be > 0")
+
+    @staticmethod
+    def from_dict(d: Mapping, *, source: str | None = None) -> "IKOptions":
+        known = {f.name for f in fields(IKOptions)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"[ik] unknown key(s) {sorted(unknown)}", path=source,
+                              fix=f"allowed keys: {sorted(known)}")
+        try:
+            return IKOptions(**dict(d))
+        except TypeError as e:
+            raise ConfigError(f"[ik] {e}", path=source) from None
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return _DTYPES[self.dtype]
+
+    def lm(self) -> LMOptions:
+        f32 = self.dtype == "float32"
+        return LMOptions(max_iterations=self.max_iterations,
+                         xtol=self.xtol or (1e-4 if f32 else 1e-6),
+                         ftol=self.ftol or (1e-6 if f32 else 1e-10),
+                         gtol=1e-8 if f32 else 1e-12,
+                         lambda0=self.lambda0, observability=self.observability,
+                         min_markers=self.min_markers)
+
+
+def _per_subject(t, S, shape, dtype, name):
+    if t is None:
+        return None
+    t = torch.as_tensor(t, dtype=dtype)
+    if t.ndim == len(shape):
+        t = t.unsqueeze(0).expand(S, *shape)
+    if tuple(t.shape) != (S, *shape):
+        raise SolverError(f"{name} must be {(S, *shape)} or {shape}, got {tuple(t.shape)}")
+    return t
+
+
+def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Tensor | None = None,
+             *, scale=None, offsets=None, weights=None, active=None,
+             coordinate_tasks: tuple[CoordinateTask, ...] = (), frames=None, time=None,
+             subject_names=None, options: IKOptions = IKOptions(), progress=None) -> IKResult:
+    """Inverse kinematics of every frame.
+
+    Parameters
+    ----------
+    targets : ``(S, F, M, 3)`` (or ``(F, M, 3)``) observed positions in metres, aligned to
+        ``model.markers``; zeros where missing.
+    mask : ``(S, F, M)`` bool observed; default ``isfinite`` of targets (NaN is then
+        replaced by 0 here, at the boundary).
+    scale : ``(S, Nseg, 3)`` segment scale factors; offsets ``(S, M, 3)`` marker offsets.
+    weights : ``(M,)`` or ``(S, M)`` marker weights; default the model's marker weights.
+        ``options.marker_weights`` (name -> weight) override per marker.
+    active : ``(S, C)`` bool free coordinates per subject (component masks); default:
+        every coordinate that is not locked.  Inactive steps use their fallbacks.
+    coordinate_tasks : extra quadratic pulls on coordinates (OpenSim IKCoordinateTask).
+    frames : ``(S,)`` real frame counts (padding after them); time ``(S, F)`` seconds.
+    progress : optional callable ``progress(done_frames, total_frames)``.
+    """
+    cm = model if isinstance(model, CompiledModel) else compile_model(model)
+    dt = options.torch_dtype
+    cm = cm.to(dt)
+    m = cm.model
+    targets = torch.as_tensor(targets)
+    if targets.ndim == 3:
+        targets = targets.unsqueeze(0)
+        mask = None if mask is None else torch.as_tensor(mask).unsqueeze(0)
+    S, F, M, _ = targets.shape
+    if M != cm.n_markers:
+        raise SolverError(f"targets have {M} markers, model {m.name!r} has {cm.n_markers}",
+                          fix="align the trial's markers to model.markers first")
+    if mask is None:
+        mask = torch.isfinite(targets).all(-1)
+    targets = torch.where(mask.unsqueeze(-1), targets, torch.zeros((), dtype=targets.dtype)).to(dt)
+    C = cm.n_coords
+    Nseg = cm.n_segments
+    scale = _per_subject(scale, S, (Nseg, 3), dt, "scale")
+    offsets = _per_subject(offsets, S, (M, 3), dt, "offsets")
+    if weights is None:
+        weights = torch.tensor([mk.weight for mk in m.markers], dtype=dt)
+    weights = _per_subject(weights, S, (M,), dt, "weights").clone()
+    for name, wv in options.marker_weights.items():
+        weights[:, m.marker_index[name]] = float(wv)
+    free = (~cm.coord_locked).unsqueeze(0).expand(S, -1)
+    if active is not None:
+        free = free & torch.as_tensor(active, dtype=torch.bool).expand(S, -1)
+    drivers_s = cm.drivers(free) if active is not None else None
+    task_w = torch.zeros(C, dtype=dt)
+    task_r = cm.coord_default.to(dt).clone()
+    for t in coordinate_tasks:
+        c = m.coordinate_index[t.name]
+        task_w[c] = float(t.weight)
+        if t.value is not None:
+            task_r[c] = float(t.value)
+    frames = torch.full((S,), F, dtype=torch.long) if frames is None else torch.as_tensor(frames)
+    real = torch.arange(F).unsqueeze(0) < frames.unsqueeze(1)  # (S, F)
+
+    st = ik_structure(cm)
+    lm = options.lm()
+    B = S * F
+    y_all = targets.reshape(B, M, 3)
+    w_all = (weights.unsqueeze(1) * mask.to(dt)).reshape(B, M) * real.reshape(B, 1).to(dt)
+    subj = torch.arange(S).repeat_interleave(F)
+    q_all = torch.full((B, C), float("nan"), dtype=dt)
+    cost = torch.full((B,), float("nan"), dtype=dt)
+    iters = torch.zeros(B, dtype=torch.int32)
+    status = torch.full((B,), -1, dtype=torch.int8)
+    unobs = torch.zeros(B, C, dtype=torch.bool)
+    disagree = torch.zeros(B, dtype=torch.bool)
+    idx_real = torch.nonzero(real.reshape(B)).flatten()
+
+    def run(idx, q_start=None):
+        sb = subj[idx]
+        y, w = y_all[idx], w_all[idx]
+        sc = None if scale is None else scale[sb]
+        of = None if offsets is None else offsets[sb]
+        dr = None if drivers_s is None else drivers_s[sb]
+        if q_start is None:
+            q_start, _ = initial_guess(cm, st, y, w, sc, of)
+        out = solve_frames(cm, y, w, q_start, free=free[sb], scale=sc, offsets=of,
+                           task_ref=task_r.expand(idx.numel(), -1), task_weight=task_w,
+                           drivers=dr, options=lm)
+        return out
+
+    done = 0
+    for a in range(0, idx_real.numel(), options.chunk):
+        idx = idx_real[a:a + options.chunk]
+        out = run(idx)
+        q_all[idx], cost[idx], iters[idx], status[idx] = out.q, out.cost, out.iterations, out.status
+        # a coordinate pinned by a task is determined even without markers
+        unobs[idx] = ~out.observable & free[subj[idx]] & (task_w == 0)
+        done += idx.numel()
+        if progress is not None:
+            progress(done, idx_real.numel())
+    if options.warm_start:
+        # previous frame of the same subject (frame 0 keeps its own start)
+        prev = torch.where(idx_real % F > 0, idx_real - 1, idx_real)
+        for a in range(0, idx_real.numel(), options.chunk):
+            idx = idx_real[a:a + options.chunk]
+            qs = q_all[prev[a:a + options.chunk]]
+            ok = torch.isfinite(qs).all(-1)
+            if not bool(ok.any()):
+                continue
+            idx, qs = idx[ok], qs[ok]
+            out = run(idx, qs)
+            rot = torch.tensor([c.kind == "rotational" for c in m.coordinates])
+            diff = (out.q - q_all[idx]).abs()[:, rot].amax(-1) if bool(rot.any()) else torch.zeros(idx.numel())
+            disagree[idx] = diff > math.radians(options.disagreement_deg)
+            better = (out.status == 0) & ((out.cost < cost[idx]) | (status[idx] != 0))
+            sel = idx[better]
+            q_all[sel], cost[sel] = out.q[better], out.cost[better]
+            iters[sel], status[sel] = out.iterations[better], out.status[better]
+    q_all[status == 2] = float("nan")
+    # residuals at the solution
+    ok = torch.isfinite(q_all).all(-1)
+    resid = torch.full((B, M), float("nan"), dtype=dt)
+    if bool(ok.any()):
+        oi = torch.nonzero(ok).flatten()
+        for a in range(0, oi.numel(), options.chunk):
+            idx = oi[a:a + options.chunk]
+            sb = subj[idx]
+            x = fk(cm, q_all[idx], None if scale is None else scale[sb],
+                   None if offsets is None else offsets[sb], segments=False).markers
+            d = (x - y_all[idx]).norm(dim=-1)
+            resid[idx] = torch.where(w_all[idx] > 0, d, torch.full_like(d, float("nan")))
+    obs = torch.isfinite(resid)
+    nobs = obs.sum(-1)
+    r0 = torch.where(obs, resid, torch.zeros_like(resid))
+    rms = torch.where(nobs > 0, torch.sqrt((r0 ** 2).sum(-1) / nobs.clamp_min(1)),
+                      torch.full((B,), float("nan"), dtype=dt))
+    mx = torch.where(nobs > 0, r0.amax(-1), torch.full((B,), float("nan"), dtype=dt))
+    if time is None:
+        time = torch.where(real, torch.arange(F, dtype=dt).unsqueeze(0).expand(S, -1),
+                           torch.full((S, F), float("nan"), dtype=dt))
+    warnings = []
+    n_few = int((status == 2).sum())
+    if n_few:
+        warnings.append(f"{n_few} frame(s) had fewer than {options.min_markers} observed markers "
+                        "and were not solved (NaN)")
+    n_max = int((status == 1).sum())
+    if n_max:
+        warnings.append(f"{n_max} frame(s) stopped at max_iterations={options.max_iterations}")
+    for w_ in warnings:
+        log.warning(w_)
+    names = tuple(subject_names) if subject_names is not None else tuple(f"subject{s}" for s in range(S))
+    return IKResult(
+        coordinates=q_all.reshape(S, F, C), residuals=resid.reshape(S, F, M),
+        rms=rms.reshape(S, F), max_error=mx.reshape(S, F), cost=cost.reshape(S, F),
+        iterations=iters.reshape(S, F), status=status.reshape(S, F),
+        unobservable=unobs.reshape(S, F, C), init_disagreement=disagree.reshape(S, F),
+        frames=frames, time=torch.as_tensor(time, dtype=dt),
+        coordinate_names=tuple(c.name for c in m.coordinates),
+        marker_names=tuple(mk.name for mk in m.markers), subject_names=names,
+        rotational=tuple(c.kind == "rotational" for c in m.coordinates),
+        warnings=tuple(warnings))
