@@ -155,7 +155,6 @@ def test_identity_couplings_are_plain_dofs(mocap):
     assert all(t.is_dof for t in root.transforms)
     knee = _step(mocap, "tibia_r", "rotation", "knee_flex_r")
     assert knee.function == Linear(1.0, 0.0) and knee.unit_axis == (0.0, 0.0, -1.0)
-    assert mocap.joint_index["pelvis_marker"] >= 0
     assert mocap.joints[mocap.joint_index["pelvis_marker"]].transforms == ()  # all zero
 
 
@@ -326,8 +325,8 @@ def test_cycle_in_tree(tmp_path):
     text = TOY.replace("segments ground pelvis", "segments femur pelvis")
     with pytest.raises(ModelError, match=r"cycle in the segment tree: .*pelvis.*femur") as e:
         load_jnt(write(tmp_path, text, "cycle.jnt"))
-    assert e.value.line in (_line_of(text, "beginjoint root"), _line_of(text, "beginjoint hip"))
-    assert "cycle.jnt:" in str(e.value)
+    line = _line_of(text, "beginjoint root")  # the joint whose child closes the loop
+    assert e.value.line == line and f"cycle.jnt:{line}:" in str(e.value)
 
 
 def test_two_parents_and_unconnected_segment(tmp_path):
