@@ -43,13 +43,15 @@ class Key:
     """Schema of one key: ``kind`` in ``str int float bool path list[str] list[float]``.
 
     ``choices`` restricts values (each element for lists); ``check(value)``
-    returns an error message or None.
+    returns an error message or None.  ``default`` (TOML-style value) is a
+    fallback for keys that ``configs/default.toml`` does not list.
     """
 
     kind: str
     doc: str = ""
     choices: tuple[Any, ...] | None = None
     check: Callable[[Any], str | None] | None = None
+    default: Any = None      # used only when configs/default.toml has no value
 
     def __post_init__(self) -> None:
         if self.kind not in _KINDS:
@@ -143,7 +145,8 @@ class Config:
             raise KeyError(f"no config section [{section}]; known: {sorted(self.sections)}") from None
 
     def with_values(self, section: str, **values: Any) -> "Config":
-        """A copy with some keys of one section replaced (validated like a file)."""
+        """A copy with some keys of one section replaced (validated like a file;
+        relative paths resolve against the current directory)."""
         return config_from_dict({section: values}, source="<with_values>", base=self)
 
 
@@ -202,17 +205,20 @@ def load_config(path: str | Path | None = None) -> Config:
 
     Every registered key must have a default in ``configs/default.toml``.
     """
-    base = _defaults()
+    base = _defaults(frozenset(registered_sections()))
     return base if path is None else _merge(base, _read(Path(path)), str(path))
 
 
-@lru_cache(maxsize=1)
-def _defaults() -> Config:
+@lru_cache(maxsize=4)
+def _defaults(names: frozenset[str]) -> Config:
+    # keyed on the registered section names: a section registered later gets its defaults checked
     base = _merge(None, _read(DEFAULT_CONFIG), str(DEFAULT_CONFIG))
+    fallback: dict[str, dict[str, Any]] = {}
     for sname, sec in registered_sections().items():
-        missing = set(sec.keys) - set(base.sections.get(sname, {}))
-        if missing:
-            raise ConfigError(f"[{sname}] has no default for {sorted(missing)}", path=DEFAULT_CONFIG,
-                              fix="add the defaults to configs/default.toml")
-    return base
+        for k in set(sec.keys) - set(base.sections.get(sname, {})):
+            if sec.keys[k].default is None:
+                raise ConfigError(f"[{sname}].{k} has no default", path=DEFAULT_CONFIG,
+                                  fix="add it to configs/default.toml (or give Key(default=...))")
+            fallback.setdefault(sname, {})[k] = sec.keys[k].default
+    return _merge(base, fallback, "<schema defaults>") if fallback else base
 

@@ -151,6 +151,9 @@ def discover_session(folder: str | Path, config: Config | None = None) -> Sessio
     if "static" in st:
         static = _pick(root, st["static"], None, "static", settings_path)
         assert static is not None
+        if static.suffix.casefold() not in exts:
+            raise SessionError(f"static {st['static']!r} is not a trial file ({', '.join(sorted(exts))})",
+                               path=settings_path, fix="name the static .trc/.trb/.c3d file")
     else:
         pats = [x.casefold() for x in cfg["static_patterns"]]
         cands = [p for p in trials if any(x in p.stem.casefold() for x in pats)]

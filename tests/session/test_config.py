@@ -60,12 +60,17 @@ def test_sections_are_declared_per_module(monkeypatch):
     assert "session" in registered_sections()
     sec = register_section("test_h2_demo", {
         "n": Key("int", "a positive count", check=lambda v: None if v > 0 else "must be > 0"),
-        "w": Key("list[float]", "weights"),
+        "w": Key("list[float]", "weights", default=[1.0]),
     })
     assert sec.keys["n"].kind == "int"
     register_section("test_h2_demo", dict(sec.keys))            # same keys again: fine
     with pytest.raises(ValueError, match="registered twice"):
         register_section("test_h2_demo", {"n": Key("int")})
+    with pytest.raises(ConfigError, match=r"\[test_h2_demo\].n has no default"):
+        load_config()                                           # neither default.toml nor Key(default=)
+    config._SECTIONS["test_h2_demo"] = config.Section("test_h2_demo", {
+        "n": Key("int", check=sec.keys["n"].check, default=2), "w": sec.keys["w"]})
+    assert load_config()["test_h2_demo"] == {"n": 2, "w": (1.0,)}
     c = config_from_dict({"test_h2_demo": {"n": 3, "w": [1, 2.5]}}, source="demo.toml")
     assert c["test_h2_demo"]["n"] == 3 and c["test_h2_demo"]["w"] == (1.0, 2.5)
     for bad, msg in (({"n": 0}, "must be > 0"), ({"n": 1.5}, "an integer"), ({"n": True}, "an integer"),
