@@ -65,6 +65,26 @@ class OsimOracle:
         bs = self.model.getBodySet()
         self.body_names = tuple(bs.get(i).getName() for i in range(bs.getSize()))
 
+    def pose(self, values: dict[str, float]) -> np.ndarray:
+        """``(C,)`` values in ``coordinate_names`` order from ``values`` by name.
+
+        Coordinates not given must be dependents of CoordinateCouplerConstraints;
+        they are computed with OpenSim's own coupler function (times its scale).
+        """
+        q = dict(values)
+        cons = self.model.getConstraintSet()
+        for i in range(cons.getSize()):
+            c = opensim.CoordinateCouplerConstraint.safeDownCast(cons.get(i))
+            if c is None:
+                continue
+            ind = c.getIndependentCoordinateNames()
+            x = opensim.Vector(ind.getSize(), 0.0)
+            for k in range(ind.getSize()):
+                x.set(k, q[ind.get(k)])
+            scale = opensim.PropertyHelper.getValueDouble(c.getPropertyByName("scale_factor"))
+            q[c.getDependentCoordinateName()] = scale * c.getFunction().calcValue(x)
+        return np.array([q[n] for n in self.coordinate_names])
+
     def _set(self, names: Sequence[str], q: np.ndarray) -> None:
         cs = self.model.getCoordinateSet()
         for n, v in zip(names, q):

@@ -16,8 +16,9 @@ Read (notes/FORMATS.md §4; OpenSim ``Storage::parseHeaders`` and ``STOFileAdapt
 
 Write: :func:`write_mot` (legacy OpenSim, version 1, what the IK tool writes, rows
 ``%16.8f`` joined by TABs), :func:`write_sto` (new-style version 3, the
-``TimeSeriesTable`` format, same number format) and :func:`write_simm_mot` (SIMM
-layout, FORMATS.md §4.3).  :meth:`Motion.from_coordinates` builds a motion from
+``TimeSeriesTable`` format, numbers as the shortest exact decimal so a round trip
+is lossless) and :func:`write_simm_mot` (SIMM layout, FORMATS.md §4.3, ``%f``).
+All three load in ``opensim.Storage`` and ``opensim.TimeSeriesTable``.  :meth:`Motion.from_coordinates` builds a motion from
 ``q (F, C)`` in radians/metres, converting rotational columns to degrees.
 """
 
@@ -268,8 +269,11 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _table(motion: Motion, fmt: str, sep: str, end: str) -> list[str]:
+def _table(motion: Motion, fmt: str | None, sep: str, end: str) -> list[str]:
+    """Rows of ``time, values``; ``fmt=None`` writes the shortest exact repr."""
     block = np.column_stack([motion.time, motion.values])
+    if fmt is None:
+        return [sep.join(map(repr, r)) + end for r in block.tolist()]
     row = sep.join([fmt] * block.shape[1]) + end
     return [row % tuple(r) for r in block.tolist()]
 
@@ -289,14 +293,14 @@ def write_mot(motion: Motion, path: str | Path) -> Path:
 
 
 def write_sto(motion: Motion, path: str | Path) -> Path:
-    """New-style ``.sto`` (version 3, ``TimeSeriesTable``/``STOFileAdapter`` layout)."""
+    """New-style ``.sto`` (version 3, ``TimeSeriesTable``/``STOFileAdapter`` layout), exact."""
     p = Path(path)
     _check_names(motion, p)
     head = [motion.name, f"inDegrees={'yes' if motion.in_degrees else 'no'}",
             f"nColumns={len(motion.names) + 1}", f"nRows={motion.n_frames}",
             "DataType=double", "version=3", "OpenSimVersion=4.6", "endheader",
             "\t".join(("time", *motion.names))]
-    _atomic_write(p, "\n".join(head + _table(motion, "%.16g", "\t", "")) + "\n")
+    _atomic_write(p, "\n".join(head + _table(motion, None, "\t", "")) + "\n")
     return p
 
 

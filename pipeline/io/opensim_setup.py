@@ -282,7 +282,7 @@ class _Setup(XmlReader):
             inner = root if root.tag == "IKTaskSet" else root.find("IKTaskSet")
             if inner is None:
                 raise sub.fail(root, "no <IKTaskSet> in the task file")
-            return replace_source(sub.tasks(inner, owner), source)
+            return _with_source(sub.tasks(inner, owner), source)
         objs = el.find("objects")
         markers, coords = [], []
         for t in (objs.children if objs is not None else []):
@@ -305,7 +305,7 @@ class _Setup(XmlReader):
         return IKTaskSet(el.attrib.get("name", owner), tuple(markers), tuple(coords), source)
 
 
-def replace_source(ts: IKTaskSet, source: Path) -> IKTaskSet:
+def _with_source(ts: IKTaskSet, source: Path) -> IKTaskSet:
     return IKTaskSet(ts.name, ts.markers, ts.coordinates, source)
 
 
@@ -324,7 +324,7 @@ def _tool(path: str | Path, tags: tuple[str, ...]) -> tuple[_Setup, El, int | No
 def read_ik_tasks(path: str | Path) -> IKTaskSet:
     """A stand-alone IKTaskSet file (``<IKTaskSet>`` root or inside OpenSimDocument)."""
     rd, el, _ = _tool(path, ("IKTaskSet",))
-    return replace_source(rd.tasks(el, Path(path).stem), Path(path).resolve())
+    return _with_source(rd.tasks(el, Path(path).stem), Path(path).resolve())
 
 
 def read_ik_setup(path: str | Path) -> IKSetup:

@@ -166,6 +166,32 @@ def _complete(axes: list) -> list:
     return axes
 
 
+def _resolve_fallbacks(model: Model, active, path: Path) -> tuple[Model, list[str]]:
+    """Bake one subject's active set into the steps; drop ``fallbacks``."""
+    steps = [t for j in model.joints for t in j.transforms if t.fallbacks]
+    if active is None:
+        note = [f"{len(steps)} step(s) have fallbacks, which OpenSim cannot express; written "
+                "with every coordinate free (pass active= to write one subject's set)"]
+        on = dict.fromkeys(model.coordinate_index, True)
+    else:
+        a = np.asarray(active, dtype=bool)
+        if a.shape != (len(model.coordinates),):
+            raise ModelError(f"active must be ({len(model.coordinates)},), got {a.shape}", path=path)
+        on = dict(zip(model.coordinate_index, a.tolist()))
+        note = []
+
+    def drive(t: Transform) -> Transform:
+        if t.coordinate is None or on[t.coordinate]:
+            return replace(t, fallbacks=())
+        fb = next((f for f in t.fallbacks if on[f]), None)
+        return replace(t, coordinate=fb or t.coordinate, fallbacks=())
+
+    joints = tuple(replace(j, transforms=tuple(drive(t) for t in j.transforms))
+                   for j in model.joints)
+    coords = tuple(c if on[c.name] else replace(c, locked=True) for c in model.coordinates)
+    return replace(model, joints=joints, coordinates=coords), (note if steps else [])
+
+
 def _valid_names(model: Model, path: Path) -> tuple[Model, dict[str, str], list[str]]:
     """Replace characters OpenSim rejects in names (whitespace, \\ / * +) by ``_``."""
     renamed: dict[str, str] = {}
@@ -204,11 +230,15 @@ def _valid_names(model: Model, path: Path) -> tuple[Model, dict[str, str], list[
 
 
 def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
-               template: str | Path | None = None) -> OsimWriteResult:
+               template: str | Path | None = None, active=None) -> OsimWriteResult:
     """Write ``model`` (optionally scaled) as a 4.0 ``.osim`` that OpenSim 4.6 loads.
 
     ``scale (Nseg, 3)`` per-segment factors and ``offsets (M, 3)`` marker offsets
     in the scaled segment frames follow :func:`pipeline.model.scaling.scaled_model`.
+    ``active (C,)`` bool: one subject's free coordinates (as ``fk(..., active=)``);
+    a step of an inactive coordinate is driven by its first active fallback, and an
+    inactive coordinate that still drives a step is written locked.  Without
+    ``active`` every coordinate is free and fallbacks are dropped (with a warning).
     Returns an :class:`OsimWriteResult`.  The file is written atomically.
     """
     import logging
@@ -224,7 +254,9 @@ def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
             raise ModelError(f"cannot scale model {model.name!r}: {e}", path=p) from None
     else:
         s = np.ones((len(model.segments), 3))
+    model, fallback_note = _resolve_fallbacks(model, active, p)
     model, renamed, warnings = _valid_names(model, p)
+    warnings[:0] = fallback_note
     root_name = model.segments[0].name
     seg_ix = model.segment_index
 
@@ -258,12 +290,6 @@ def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
             pending, parent = np.eye(4), child
         if not driven:
             pieces.append((j.name, j.parent, j.child, [], _frame_of(pending), j.child_frame))
-        for t in j.transforms:
-            if t.fallbacks:
-                warnings.append(f"joint {j.name!r}: fallbacks {t.fallbacks} of {t.coordinate!r} "
-                                "are not expressible in OpenSim; written with all "
-                                "coordinates free")
-                break
 
     # 2. coordinate ownership: first piece using it as a DOF, else first using it
     owner: dict[str, str] = {}
@@ -272,6 +298,12 @@ def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
             for t in steps:
                 if t.coordinate and t.coordinate not in owner and (t.is_dof or not want_dof):
                     owner[t.coordinate] = name
+    # OpenSim orders coordinates by joint: list joints by their first owned coordinate
+    # so that a model read back has (as far as possible) the original order
+    cix = model.coordinate_index
+    first = {name: min((cix[c] for c, o in owner.items() if o == name), default=len(cix))
+             for name, *_ in pieces}
+    pieces.sort(key=lambda pc: first[pc[0]])
     coords = {c.name: c for c in model.coordinates}
     unused = [c for c in coords if c not in owner]
     if unused:
