@@ -174,10 +174,8 @@ class Requirement:
 
     def keywords(self) -> tuple[str, ...]:
         """Every keyword named by a critical or semi-critical term."""
-        out: dict[str, None] = {}
-        for t in self.critical + self.semi_critical:
-            out.update(dict.fromkeys(expression_keywords(t)))
-        return tuple(out)
+        return tuple(dict.fromkeys(k for t in self.critical + self.semi_critical
+                                   for k in expression_keywords(t)))
 
 
 @dataclass(frozen=True)
@@ -220,7 +218,7 @@ def evaluate_components(vocabulary: "Vocabulary", present: Iterable[str]) -> dic
             for t in terms:
                 alts = expression_alternatives(t, have)
                 if alts != ((),):
-                    names = {k: vocabulary.info(k).names for a in alts for k in a}
+                    names = {k: vocabulary.names_for(k) for a in alts for k in a}
                     out.append(Missing(t, alts, names))
             return tuple(out)
         own[req.component] = (unmet(req.critical), unmet(req.semi_critical))

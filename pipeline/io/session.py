@@ -126,13 +126,17 @@ def _pick(folder: Path, value: str | None, default: Path | None, what: str, sett
     return p
 
 
-def discover_session(folder: str | Path, config: Config | None = None) -> Session:
+def _config(config: Config | str | Path | None) -> Config:
+    return config if isinstance(config, Config) else load_config(config)
+
+
+def discover_session(folder: str | Path, config: Config | str | Path | None = None) -> Session:
     """Find the static trial, motion trials and side files of one session folder.
 
     Raises SessionError when the folder has no trial, no or several static
     candidates (listing them and how to choose), or a named file is missing.
     """
-    cfg = (config or load_config())["session"]
+    cfg = _config(config)["session"]
     root = Path(os.path.abspath(folder))
     if not root.is_dir():
         raise SessionError("not a folder", path=root, fix="pass the session folder")
@@ -202,10 +206,13 @@ def _read(path: Path, vocab: Vocabulary) -> Trial:
     return trial if keywords == trial.keywords else trial.replace(keywords=keywords)
 
 
-def load_session(session: Session | str | Path, config: Config | None = None, *,
+def load_session(session: Session | str | Path, config: Config | str | Path | None = None, *,
                  vocabulary: Vocabulary | None = None) -> LoadedSession:
-    """Read every file of a session: trials (metres), importVariables, personal data."""
-    cfg = config or load_config()
+    """Read every file of a session: trials (metres), importVariables, personal data.
+
+    ``config`` is a :class:`Config`, a path to a run-config TOML, or None (defaults).
+    """
+    cfg = _config(config)
     s = session if isinstance(session, Session) else discover_session(session, cfg)
     vocab = vocabulary or default_vocabulary()
     warnings = list(s.warnings)
@@ -231,7 +238,7 @@ def load_session(session: Session | str | Path, config: Config | None = None, *,
 
 
 def load_sessions(paths: Iterable[str | Path | Session | LoadedSession] | str | Path, *,
-                  config: Config | None = None, vocabulary: Vocabulary | None = None):
+                  config: Config | str | Path | None = None, vocabulary: Vocabulary | None = None):
     """Load several sessions into one :class:`~pipeline.io.batch.SessionBatch`.
 
     Shapes: static ``(S, Fs, K, 3)``, each motion slot ``(S, F, K, 3)``, masks
@@ -239,7 +246,7 @@ def load_sessions(paths: Iterable[str | Path | Session | LoadedSession] | str | 
     """
     from .batch import build_batch
 
-    cfg = config or load_config()
+    cfg = _config(config)
     items: Sequence = [paths] if isinstance(paths, (str, Path, Session, LoadedSession)) else list(paths)
     if not items:
         raise SessionError("no sessions given", fix="pass at least one session folder")

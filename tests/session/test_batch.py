@@ -127,12 +127,15 @@ def test_per_subject_state(batch):
     assert bool(present[1, batch.keywords["HeadTop"]]) and not bool(present[2, batch.keywords["HeadTop"]])
 
 
-def test_options(loaded):
-    from pipeline.io.batch import build_batch
-
-    b = build_batch(loaded, keep_unknown=False, dtype="float32")
+def test_options(loaded, tmp_path):
+    run = tmp_path / "run.toml"
+    run.write_text("[session]\nkeep_unknown_markers = false\ndtype = 'float32'\n")
+    b = pipeline.load_sessions(loaded, config=run)
     assert bool(b.is_keyword.all()) and "rtoetip" not in b.keywords
     assert b.static.positions.dtype == torch.float32
+    k = b.keywords["RASIS"]
+    np.testing.assert_allclose(b.static.subject(1).positions[:, k],
+                               np.nan_to_num(loaded[1].static.marker("R.ASIS")), rtol=1e-6)
     with pytest.raises(pipeline.SessionError, match="used by several sessions"):
         pipeline.load_sessions([loaded[0], loaded[0]])
     with pytest.raises(pipeline.SessionError, match="no sessions"):
