@@ -223,11 +223,11 @@ class ManualScale:
 
 @dataclass(frozen=True)
 class ScaleSetup:
-    """A ScaleTool setup (mass kg, height **m**); file fields absolute or None."""
+    """A ScaleTool setup (mass kg, height **m**; None when not given); files absolute or None."""
 
     name: str
     path: Path
-    mass: float
+    mass: float | None
     height: float | None
     model_file: Path | None
     marker_set_file: Path | None
@@ -386,13 +386,14 @@ def read_scale_setup(path: str | Path) -> ScaleSetup:
               if ss is not None and ss.find("objects") is not None else []):
         manual.append(ManualScale(rd.text(s, "segment"), rd.vec3(s, "scales", (1.0, 1.0, 1.0)),
                                   rd.flag(s, "apply", True)))
-    height = t.find("height")
-    mass = rd.number(t, "mass", 75.0)
-    if not mass > 0:
+    # OpenSim's defaults are -1 = "not given"; height is in mm (informational only)
+    mass, height = rd.number(t, "mass", -1.0), rd.number(t, "height", -1.0)
+    if not (mass > 0 or mass == -1.0):
         raise rd.fail(t.find("mass"), f"mass must be > 0 kg, not {mass}")
     return ScaleSetup(
-        name=t.attrib.get("name", ""), path=Path(path).resolve(), mass=mass,
-        height=None if height is None else rd.floats(height, 1)[0] / 1000.0,
+        name=t.attrib.get("name", ""), path=Path(path).resolve(),
+        mass=None if mass == -1.0 else mass,
+        height=None if height <= 0 else height / 1000.0,
         model_file=rd.file(gm, "model_file"), marker_set_file=rd.file(gm, "marker_set_file"),
         scaling_order=tuple(rd.text(ms, "scaling_order", "").split()) if ms is not None else (),
         measurements=_measurements(rd, None if ms is None else ms.find("MeasurementSet")),

@@ -119,13 +119,14 @@ def _write(tmp_path, name, text):
 def test_measurement_set_file_and_defaults(shared_data, tmp_path):
     copy_into(shared_data / MSET_CORE, tmp_path)
     p = _write(tmp_path, "scale.xml", """<?xml version="1.0"?>
-<OpenSimDocument Version="20302"><ScaleTool name="s"><mass>60</mass>
+<OpenSimDocument Version="20302"><ScaleTool name="s"><height>-1</height>
 <ModelScaler><MeasurementSet file="gait2354_Scale_MeasurementSet.xml"/></ModelScaler>
 <MarkerPlacer><output_model_file>Unassigned</output_model_file></MarkerPlacer>
 </ScaleTool></OpenSimDocument>""")
     s = read_scale_setup(p)
     assert len(s.measurements) == 5 and sum(len(m.marker_pairs) for m in s.measurements) == 8
-    assert s.height is None and s.model_file is None and s.output_model_file is None
+    assert s.mass is None and s.height is None  # OpenSim's -1 / absent = not given
+    assert s.model_file is None and s.output_model_file is None
     q = _write(tmp_path, "ik.xml", """<OpenSimDocument Version="30000"><InverseKinematicsTool>
 <IKTaskSet><objects><IKMarkerTask name="A"/><IKCoordinateTask name="c"/></objects></IKTaskSet>
 </InverseKinematicsTool></OpenSimDocument>""")
