@@ -254,7 +254,7 @@ def _transforms(rd: XmlReader, jel: El, jname: str, coord_names: list[str]) -> l
     return [Transform(k, a, Linear(), coord_names[i]) for k, a, i in steps]  # type: ignore[arg-type]
 
 
-def _coordinate(rd: XmlReader, el: El, transforms: list[Transform], tag: str) -> Coordinate:
+def _coordinate(rd: XmlReader, el: El, transforms: list[Transform]) -> Coordinate:
     name = el.attrib.get("name", "")
     lo, hi = rd.floats(el.find("range"), 2) if el.find("range") is not None else (-10.0, 10.0)
     if lo > hi:
@@ -385,7 +385,7 @@ class _Layout40:
             cel = jel.find("coordinates")
             cels = cel.findall("Coordinate") if cel is not None else []
             steps = _transforms(rd, jel, name, [c.attrib.get("name", "") for c in cels])
-            coords += [_coordinate(rd, c, steps, jel.tag) for c in cels]
+            coords += [_coordinate(rd, c, steps) for c in cels]
             joints.append(Joint(name, parent, child, tuple(steps), pf, cf))
             line_of[name] = jel.line
         markers = []
@@ -428,7 +428,7 @@ class _Layout2x:
             objs = cset.find("objects") if cset is not None else None
             cels = objs.findall("Coordinate") if objs is not None else []
             steps = _transforms(rd, jel, name, [c.attrib.get("name", "") for c in cels])
-            coords += [_coordinate(rd, c, steps, jel.tag) for c in cels]
+            coords += [_coordinate(rd, c, steps) for c in cels]
             zero = (0.0, 0.0, 0.0)
             pf = Frame.from_xyz_euler(rd.vec3(jel, "location_in_parent", zero),
                                       rd.vec3(jel, "orientation_in_parent", zero))
