@@ -11,9 +11,12 @@ marker set is built from ``sum w``, ``c = sum w x`` and ``S = sum w (|x|^2 I - x
 
     Phi (omega, v) = (S omega + c x v,  W v - c x omega).
 
-Per frame this costs O(M + pairs) instead of O(M C^2) (IK_SPEED.md, "do not form
-J").  Positions are taken relative to a per-frame origin (the weighted marker
-centroid) to keep float32 well conditioned.
+Per frame this costs O(M K + K^2) instead of O(M C^2) (IK_SPEED.md, "do not form
+J"): subtree moments for every step come from one matrix product with the
+constant marker/step incidence, the K x K step block from one batched product,
+and steps on different branches are zeroed by a constant mask.  Positions are
+taken relative to a per-frame origin (the weighted marker centroid) to keep
+float32 well conditioned.  Tensors are laid out component-major ``(B, 3, K)``.
 """
 
 from __future__ import annotations
@@ -32,6 +35,13 @@ def marker_cost(x: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tens
     return (w * ((x - y) ** 2).sum(-1)).sum(-1)
 
 
+def _cross(a, b):
+    """Cross product along dim 1 of ``(B, 3, ...)`` tensors."""
+    a0, a1, a2 = a.unbind(1)
+    b0, b1, b2 = b.unbind(1)
+    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], 1)
+
+
 def normal_equations(cm: CompiledModel, st: IKStructure, ps: Pose, y: torch.Tensor,
                      w: torch.Tensor, drivers: torch.Tensor | None = None):
     """``H (B, C, C)``, ``g (B, C)`` and the marker cost ``E (B,)`` at pose ``ps``.
@@ -42,48 +52,55 @@ def normal_equations(cm: CompiledModel, st: IKStructure, ps: Pose, y: torch.Tens
     """
     x = ps.x
     B, M, _ = x.shape
-    C = cm.n_coords
-    z = (w.unsqueeze(-1) * x).sum(1, keepdim=True)  # weighted centroid (B, 1, 3)
-    xr = x - z
+    dt = x.dtype
     r = x - y
-    # per-marker moments -> per-joint subtree sums
-    wx = w.unsqueeze(-1) * xr
-    xx = wx.unsqueeze(-1) * xr.unsqueeze(-2)  # (B, M, 3, 3)
-    feat = torch.cat([w.unsqueeze(-1), wx, xx.reshape(B, M, 9),
-                      torch.linalg.cross(wx, r), w.unsqueeze(-1) * r], dim=-1)  # (B, M, 19)
-    sub = torch.einsum("bmd,mj->bjd", feat, st.marker_joint.to(x.dtype))  # (B, J, 19)
-    subk = sub[:, cm.step_joint]  # (B, K, 19)
-    Wk = subk[..., 0:1]
-    ck = subk[..., 1:4]
-    XX = subk[..., 4:13].reshape(B, -1, 3, 3)
-    Tk = subk[..., 13:16]
-    Rk = subk[..., 16:19]
-    # screws of every step
-    o = ps.o - z
-    rot = cm.step_is_rot.unsqueeze(-1)
-    dv = ps.dv.unsqueeze(-1)
-    om = torch.where(rot, ps.w * dv, torch.zeros_like(ps.w))
-    v = torch.where(rot, torch.linalg.cross(o, ps.w), ps.w * ps.sk.unsqueeze(-1)) * dv
-    # u = Phi_subtree(k) xi_k
-    tr = XX.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True)
-    Som = tr * om - (XX @ om.unsqueeze(-1)).squeeze(-1)
-    u_om = Som + torch.linalg.cross(ck, v)
-    u_v = Wk * v - torch.linalg.cross(ck, om)
-    grad_k = (om * Tk).sum(-1) + (v * Rk).sum(-1)  # (B, K)
-    a, b = st.pair_a, st.pair_b
-    h = (om[:, a] * u_om[:, b]).sum(-1) + (v[:, a] * u_v[:, b]).sum(-1)  # (B, P)
+    E = (w * (r * r).sum(-1)).sum(-1)
+    z = (w.unsqueeze(-1) * x).sum(1, keepdim=True)  # weighted centroid (B, 1, 3)
+    xr = (x - z).transpose(1, 2)  # (B, 3, M)
+    rt = r.transpose(1, 2)
+    wb = w.unsqueeze(1)  # (B, 1, M)
+    wx = wb * xr
+    x0, x1, x2 = xr.unbind(1)
+    wx0, wx1, wx2 = wx.unbind(1)
+    feat = torch.cat([
+        wb, wx,
+        torch.stack([wx0 * x0, wx1 * x1, wx2 * x2, wx0 * x1, wx0 * x2, wx1 * x2], 1),
+        _cross(wx, rt), wb * rt,
+    ], 1)  # (B, 16, M)
+    sub = feat @ st.marker_step.to(dt)  # (B, 16, K): moments of each step's subtree
+    Wk = sub[:, 0:1]
+    ck = sub[:, 1:4]
+    s00, s11, s22, s01, s02, s12 = sub[:, 4:10].unbind(1)
+    Tk = sub[:, 10:13]
+    Rk = sub[:, 13:16]
+    # screws (B, 3, K)
+    wv = ps.w.transpose(1, 2)
+    o = (ps.o - z).transpose(1, 2)
+    dv = ps.dv.unsqueeze(1)
+    rot = cm.step_is_rot
+    om = torch.where(rot, wv * dv, torch.zeros((), dtype=dt))
+    v = torch.where(rot, _cross(o, wv), wv * ps.sk.unsqueeze(1)) * dv
+    # u = Phi_subtree(k) xi_k ;  S omega = tr(XX) omega - XX omega
+    o0, o1, o2 = om.unbind(1)
+    tr = s00 + s11 + s22
+    Som = torch.stack([tr * o0 - (s00 * o0 + s01 * o1 + s02 * o2),
+                       tr * o1 - (s01 * o0 + s11 * o1 + s12 * o2),
+                       tr * o2 - (s02 * o0 + s12 * o1 + s22 * o2)], 1)
+    u_om = Som + _cross(ck, v)
+    u_v = Wk * v - _cross(ck, om)
+    grad_k = (om * Tk).sum(1) + (v * Rk).sum(1)  # (B, K)
+    xi = torch.cat([om, v], 1)  # (B, 6, K)
+    u = torch.cat([u_om, u_v], 1)
+    P = xi.transpose(1, 2) @ u  # (B, K, K): P[a, b] = xi_a . Phi(sub b) xi_b
+    Hk = torch.where(st.step_above, P, P.transpose(1, 2))
+    Hk = torch.where(st.step_related, Hk, torch.zeros((), dtype=dt))
     if drivers is None:
-        ca = cm.step_coord[a].unsqueeze(0).expand(B, -1)
-        cb = cm.step_coord[b].unsqueeze(0).expand(B, -1)
-        ck_ = cm.step_coord.clamp_min(0).unsqueeze(0).expand(B, -1)
+        S = st.step_coord_onehot.to(dt)
+        H = S.T @ Hk @ S
+        g = grad_k @ S
     else:
-        ca, cb, ck_ = drivers[:, a], drivers[:, b], drivers
-    off = (a != b).unsqueeze(0).expand(B, -1)
-    H = torch.zeros(B, C * C, dtype=x.dtype)
-    H.scatter_add_(1, ca * C + cb, h)
-    H.scatter_add_(1, cb * C + ca, torch.where(off, h, torch.zeros_like(h)))
-    g = torch.zeros(B, C, dtype=x.dtype)
-    has = (cm.step_coord >= 0).unsqueeze(0)
-    g.scatter_add_(1, ck_, torch.where(has, grad_k, torch.zeros_like(grad_k)))
-    E = marker_cost(x, y, w)
-    return H.reshape(B, C, C), g, E
+        S = torch.nn.functional.one_hot(drivers, cm.n_coords).to(dt)
+        S = S * (cm.step_coord >= 0).to(dt).view(1, -1, 1)
+        H = S.transpose(1, 2) @ Hk @ S
+        g = (grad_k.unsqueeze(1) @ S).squeeze(1)
+    return H, g, E

@@ -32,6 +32,10 @@ class IKStructure:
     root_trans_steps: torch.Tensor  # (3,) steps: the three root translations
     root_markers: torch.Tensor  # (Mr,) markers rigidly attached to the root segment
     root_coords: torch.Tensor  # (6,) coordinates of those six steps
+    marker_step: torch.Tensor  # (M, K) float64 0/1: marker m moved by step k's joint
+    step_above: torch.Tensor  # (K, K) bool: joint(a) is joint(b) or an ancestor of it
+    step_related: torch.Tensor  # (K, K) bool: step_above or its transpose
+    step_coord_onehot: torch.Tensor  # (K, C) float64: static driver of each step
 
 
 def _root_cluster(cm: CompiledModel):
@@ -99,12 +103,19 @@ def ik_structure(cm: CompiledModel) -> IKStructure:
     pw = torch.where(pa == pb, 1.0, 2.0).to(torch.float64)
     root = _root_cluster(cm)
     empty = torch.zeros(0, dtype=torch.long)
+    marker_step = marker_joint[:, cm.step_joint]
+    above = anc[cm.step_joint][:, cm.step_joint]
+    onehot = torch.zeros(cm.step_coord.numel(), cm.n_coords, dtype=torch.float64)
+    has = cm.step_coord >= 0
+    onehot[torch.nonzero(has).flatten(), cm.step_coord[has]] = 1.0
+    dense = (marker_step, above, above | above.T, onehot)
     if root is None:
-        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, None, empty, empty, empty, empty)
+        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, None, empty, empty, empty, empty,
+                         *dense)
     else:
         s, rot, tr, members = root
         steps = torch.tensor(rot + tr, dtype=torch.long)
         st = IKStructure(marker_joint, pa, pb, pw, coord_steps, s, torch.tensor(rot), torch.tensor(tr),
-                         torch.tensor(members, dtype=torch.long), cm.step_coord[steps])
+                         torch.tensor(members, dtype=torch.long), cm.step_coord[steps], *dense)
     object.__setattr__(cm, "_ik_structure", st)
     return st

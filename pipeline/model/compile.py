@@ -39,6 +39,14 @@ class CompiledModel:
     level_parent_pos: tuple[torch.Tensor, ...]  # (len(level),) position of the parent joint in previous level, -1 = root
     seg_perm: torch.Tensor  # (Nseg,) position of each segment in cat([root] + levels)
     n_slots: int  # L
+    # slot program: joints in internal order ``jorder`` (most steps first), so slot l
+    # applies to the prefix [0, slot_n[l]) of that order; slot_steps[l] lists the steps
+    jorder: torch.Tensor  # (J,) long: internal position -> joint index
+    slot_n: tuple[int, ...]  # per slot: number of joints with a step there
+    slot_steps: tuple[torch.Tensor, ...]  # per slot: (slot_n[l],) step index of each of them
+    slot_has_rot: tuple[bool, ...]
+    slot_has_trans: tuple[bool, ...]
+    child_frame_any: bool  # some joint has a non-identity child frame
     # fixed frames
     parent_R: torch.Tensor  # (J, 3, 3)
     parent_p: torch.Tensor  # (J, 3)
@@ -218,8 +226,26 @@ def compile_model(model: Model) -> CompiledModel:
             if t.coordinate is not None and subtree[s, ji]:
                 pm.append(mi)
                 pk.append(k)
+    # slot program (see the field comments)
+    n_steps = [len(j.transforms) for j in model.joints]
+    jorder = sorted(range(J), key=lambda j: -n_steps[j])
+    first_step = {}
+    for k, (ji, si, _) in enumerate(steps):
+        first_step.setdefault(ji, k)
+    slot_n, slot_steps, slot_rot, slot_tr = [], [], [], []
+    for slot in range(max(n_steps + [0])):
+        js = [j for j in jorder if n_steps[j] > slot]
+        ks = [first_step[j] + slot for j in js]
+        slot_n.append(len(js))
+        slot_steps.append(torch.tensor(ks, dtype=torch.long))
+        slot_rot.append(any(steps[k][2].kind == "rotation" for k in ks))
+        slot_tr.append(any(steps[k][2].kind == "translation" for k in ks))
+    child_any = any(not j.child_frame.is_identity for j in model.joints)
     coords = model.coordinates
     cm = CompiledModel(
+        jorder=torch.tensor(jorder, dtype=torch.long), slot_n=tuple(slot_n),
+        slot_steps=tuple(slot_steps), slot_has_rot=tuple(slot_rot), slot_has_trans=tuple(slot_tr),
+        child_frame_any=child_any,
         model=model,
         joint_parent_seg=torch.tensor(parent_seg, dtype=torch.long),
         joint_child_seg=torch.tensor(child_seg, dtype=torch.long),

@@ -122,76 +122,85 @@ def pose(cm: CompiledModel, q, scale=None, offsets=None, drivers=None, *, twists
 
 def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool) -> Pose:
     B = q.shape[0]
-    J, L, dt = cm.parent_R.shape[0], cm.n_slots, q.dtype
+    dt = q.dtype
+    Nseg = cm.n_segments
     v, dv = _step_values(cm, q, drivers)
     # per-step scale factor of translations (1 for DOFs / unscaled)
     if scale is not None:
         s_parent_j = scale[:, cm.joint_parent_seg]  # (B, J, 3)
-        s_child_j = scale[:, cm.joint_child_seg]
         sk = (cm.step_scale_axis * s_parent_j[:, cm.step_joint]).sum(-1)  # (B, K)
         sk = torch.where(cm.step_scale_axis.sum(-1) > 0, sk, torch.ones_like(sk))
         pP = cm.parent_p * s_parent_j
-        pC = cm.child_p * s_child_j
+        pC = cm.child_p * scale[:, cm.joint_child_seg]
     else:
         sk = torch.ones_like(v)
         pP = cm.parent_p.expand(B, -1, -1)
         pC = cm.child_p.expand(B, -1, -1)
     rot = cm.step_is_rot
-    R_step = rotation_matrices(cm.step_axis.expand(B, -1, -1), torch.where(rot, v, torch.zeros_like(v)))
-    p_step = cm.step_axis * torch.where(rot, torch.zeros_like(v), v * sk).unsqueeze(-1)
-    # scatter steps into (B, J*L) slots, identity elsewhere
-    R_slot = torch.eye(3, dtype=dt).expand(B, J * L, 3, 3).index_copy(1, cm.step_slot_flat, R_step)
-    p_slot = torch.zeros(B, J * L, 3, dtype=dt).index_copy(1, cm.step_slot_flat, p_step)
-    R_slot = R_slot.reshape(B, J, L, 3, 3)
-    p_slot = p_slot.reshape(B, J, L, 3)
-    # prefix products inside each joint: pre[l] = P_j * S_1..S_l-1
-    R = cm.parent_R.expand(B, -1, -1, -1)
-    p = pP
-    pre_R, pre_p = [], []
-    for slot in range(L):
-        pre_R.append(R)
-        pre_p.append(p)
-        R, p = _compose(R, p, R_slot[:, :, slot], p_slot[:, :, slot])
-    # local = prefix * C^{-1}
-    CRt = cm.child_R.transpose(-1, -2)
-    R_loc = R @ CRt
-    p_loc = p - (R_loc @ pC.unsqueeze(-1)).squeeze(-1)
-    # world poses level by level
-    eye = torch.eye(3, dtype=dt).expand(B, 1, 3, 3)
-    zero = torch.zeros(B, 1, 3, dtype=dt)
-    lev_R, lev_p = [eye], [zero]
-    par_R_j = torch.empty(B, J, 3, 3, dtype=dt) if want_jac else None
-    par_p_j = torch.empty(B, J, 3, dtype=dt) if want_jac else None
-    prevR, prevp = eye, zero
-    for js, pp in zip(cm.levels, cm.level_parent_pos):
-        if pp.numel() and int(pp.min()) < 0:  # first level hangs from the root
-            PR, Pp = eye.expand(B, js.numel(), 3, 3), zero.expand(B, js.numel(), 3)
-        else:
-            PR, Pp = prevR[:, pp], prevp[:, pp]
-        WR, Wp = _compose(PR, Pp, R_loc[:, js], p_loc[:, js])
+    zero_v = torch.zeros((), dtype=dt)
+    R_step = rotation_matrices(cm.step_axis.expand(B, -1, -1), torch.where(rot, v, zero_v))
+    p_step = cm.step_axis * torch.where(rot, zero_v, v * sk).unsqueeze(-1)
+    # joint frames in internal order; slot l touches the prefix [0, slot_n[l])
+    jo = cm.jorder
+    R = cm.parent_R[jo].expand(B, -1, -1, -1).clone()
+    p = pP[:, jo].clone()
+    if want_jac:
+        K = v.shape[1]
+        w_loc = torch.empty(B, K, 3, dtype=dt)
+        o_loc = torch.empty(B, K, 3, dtype=dt)
+    # in place when no gradient is needed; out of place (cat) keeps autograd valid
+    grad = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (q, scale, offsets))
+    for n, ks, has_r, has_t in zip(cm.slot_n, cm.slot_steps, cm.slot_has_rot, cm.slot_has_trans):
+        Rn = R[:, :n]
         if want_jac:
-            par_R_j[:, js] = PR
-            par_p_j[:, js] = Pp
-        lev_R.append(WR)
-        lev_p.append(Wp)
-        prevR, prevp = WR, Wp
-    seg_R = torch.cat(lev_R, 1)[:, cm.seg_perm]
-    seg_p = torch.cat(lev_p, 1)[:, cm.seg_perm]
+            w_loc[:, ks] = (Rn @ cm.step_axis[ks].unsqueeze(-1)).squeeze(-1)
+            o_loc[:, ks] = p[:, :n]
+        if has_t:
+            pn = p[:, :n] + (Rn @ p_step[:, ks].unsqueeze(-1)).squeeze(-1)
+            if grad:
+                p = torch.cat([pn, p[:, n:]], 1)
+            else:
+                p[:, :n] = pn
+        if has_r:
+            Rr = Rn @ R_step[:, ks]
+            if grad:
+                R = torch.cat([Rr, R[:, n:]], 1)
+            else:
+                R[:, :n] = Rr
+    # back to joint order; local = prefix * C^{-1}
+    inv = torch.empty_like(jo)
+    inv[jo] = torch.arange(jo.numel())
+    R = R[:, inv]
+    p = p[:, inv]
+    if cm.child_frame_any:
+        R = R @ cm.child_R.transpose(-1, -2)
+        p = p - (R @ pC.unsqueeze(-1)).squeeze(-1)
+    # world poses level by level (parents of a level all lie in the previous one)
+    seg_R = torch.empty(B, Nseg, 3, 3, dtype=dt)
+    seg_p = torch.empty(B, Nseg, 3, dtype=dt)
+    seg_R[:, 0] = torch.eye(3, dtype=dt)
+    seg_p[:, 0] = 0.0
+    for js in cm.levels:
+        par = cm.joint_parent_seg[js]
+        PR, Pp = seg_R[:, par], seg_p[:, par]
+        WR, Wp = _compose(PR, Pp, R[:, js], p[:, js])
+        ch = cm.joint_child_seg[js]
+        seg_R[:, ch] = WR
+        seg_p[:, ch] = Wp
     # markers
     if offsets is None:
         off = cm.marker_offset * (scale[:, cm.marker_seg] if scale is not None else 1.0)
     else:
         off = offsets
-    mR = seg_R[:, cm.marker_seg]
-    x = (mR @ off.unsqueeze(-1)).squeeze(-1) + seg_p[:, cm.marker_seg]
+    x = (seg_R[:, cm.marker_seg] @ off.unsqueeze(-1)).squeeze(-1) + seg_p[:, cm.marker_seg]
     if not want_jac:
         return Pose(seg_R, seg_p, x)
-    # frame each step acts in, in ground: parent world o joint prefix at that slot
-    preR = torch.stack(pre_R, 2).reshape(B, -1, 3, 3)  # (B, J*L, 3, 3)
-    prep = torch.stack(pre_p, 2).reshape(B, -1, 3)
-    slot = cm.step_slot_flat
-    RW, oW = _compose(par_R_j[:, cm.step_joint], par_p_j[:, cm.step_joint], preR[:, slot], prep[:, slot])
-    w = (RW @ cm.step_axis.unsqueeze(-1)).squeeze(-1)  # (B, K, 3)
+    # each step's frame in ground: parent segment pose o joint prefix before the step
+    ps_ = cm.joint_parent_seg[cm.step_joint]
+    PRk = seg_R[:, ps_]
+    w = (PRk @ w_loc.unsqueeze(-1)).squeeze(-1)
+    oW = (PRk @ o_loc.unsqueeze(-1)).squeeze(-1) + seg_p[:, ps_]
     return Pose(seg_R, seg_p, x, w, oW, dv, sk)
 
 
