@@ -145,10 +145,9 @@ def _mirror(p: _Parts) -> _Parts:
     q.joints = [Joint(_left(j.name), _left(j.parent), _left(j.child),
                       tuple(_mirror_step(t) for t in j.transforms), _mirror_frame(j.parent_frame),
                       _mirror_frame(j.child_frame)) for j in p.joints]
+    req = lambda e: None if e is None else re.sub(r"\w+", lambda m: _left(m[0]), e)  # noqa: E731
     q.coords = [Coordinate(_left(c.name), c.kind, c.default, c.range, c.clamped, c.locked,
-                           _left(c.component),
-                           None if c.requires is None else re.sub(r"\w+", lambda m: _left(m[0]), c.requires))
-                for c in p.coords]
+                           _left(c.component), req(c.requires)) for c in p.coords]
     q.markers = [Marker(_left(m.name), _left(m.segment), _r9(_MIRROR @ m.offset), m.weight, m.fixed,
                         _left(m.keyword), _left(m.component)) for m in p.markers]
     return q
@@ -196,7 +195,8 @@ def _leg(b: _Parts) -> None:
     A = K - (0, SHANK, 0)
     hip = [b.coord(f"hip_{n}_r", 0, lo, hi, c) for n, lo, hi in
            (("flexion", -30, 140), ("adduction", -50, 30), ("rotation", -45, 45))]
-    b.body("femur_r", "pelvis", "hip_r", H, [rot(a, q) for a, q in zip((Z, X, Y), hip)], group="R_THIGH", comp=c)
+    b.body("femur_r", "pelvis", "hip_r", H, [rot(a, q) for a, q in zip((Z, X, Y), hip)],
+           group="R_THIGH", comp=c)
     kf = b.coord("knee_flexion_r", 0, -10, 140, c)
     kv = b.coord("knee_varus_r", 0, -20, 20, c)
     ftx, fty, fscrew = _knee_functions()
@@ -259,15 +259,16 @@ def _trunk(b: _Parts) -> None:
         b.marker(name, "thorax", at)
     for name in ("C7", "C7 Spinous Process"):
         b.marker(name, "cerv7", (-0.140, 1.5275, 0))
-    for name, at, kw in (("Head.Rear", (-0.140, 1.680, 0), None), ("Head.Top", (-0.0325, 1.752, 0), None),
-                         ("Head.Front", (0.075, 1.680, 0), None), ("R.Ear", (-0.035, 1.655, 0.085), None),
-                         ("L.Ear", (-0.035, 1.655, -0.085), None), ("RBHD", (-0.120, 1.690, 0.060), "HeadBackRight"),
-                         ("RFHD", (0.055, 1.690, 0.055), "HeadFrontRight"),
-                         ("LBHD", (-0.120, 1.690, -0.060), "HeadBackLeft"),
-                         ("LFHD", (0.055, 1.690, -0.055), "HeadFrontLeft"), ("HEDO", (-0.030, 1.745, 0.025), None),
-                         ("HEDP", (-0.120, 1.715, 0), None), ("HEDA", (0.050, 1.720, 0), None),
-                         ("HEDL", (-0.030, 1.700, -0.080), None)):
-        b.marker(name, "head", at, kw)
+    head = {"Head.Rear": (-0.140, 1.680, 0), "Head.Top": (-0.0325, 1.752, 0), "Head.Front": (0.075, 1.680, 0),
+            "R.Ear": (-0.035, 1.655, 0.085), "L.Ear": (-0.035, 1.655, -0.085),
+            "RBHD": (-0.120, 1.690, 0.060), "RFHD": (0.055, 1.690, 0.055),
+            "LBHD": (-0.120, 1.690, -0.060), "LFHD": (0.055, 1.690, -0.055),
+            "HEDO": (-0.030, 1.745, 0.025), "HEDP": (-0.120, 1.715, 0), "HEDA": (0.050, 1.720, 0),
+            "HEDL": (-0.030, 1.700, -0.080)}
+    temples = {"RBHD": "HeadBackRight", "RFHD": "HeadFrontRight", "LBHD": "HeadBackLeft",
+               "LFHD": "HeadFrontLeft"}
+    for name, at in head.items():
+        b.marker(name, "head", at, temples.get(name))
 
 
 SC_JOINT = np.array([-0.005, 1.445, 0.025])     # right sternoclavicular joint (reference pose)
@@ -328,8 +329,8 @@ def _arm(b: _Parts, parent: str, comp: str, free: bool) -> None:
            group="R_LOWER_ARM", comp=comp)
     W = E - (0, FOREARM, 0)
     radial_head, ulnar_head = E + (0, -0.012, 0.018), W + (0, 0, -0.018)
-    b.body("radius_r", "ulna_r", "radioulnar_r", radial_head,
-           [rot(radial_head - ulnar_head, b.coord("forearm_pronation_r", PRONATION_DEFAULT, -10, 170, comp))],
+    pro = b.coord("forearm_pronation_r", PRONATION_DEFAULT, -10, 170, comp)
+    b.body("radius_r", "ulna_r", "radioulnar_r", radial_head, [rot(radial_head - ulnar_head, pro)],
            group="R_LOWER_ARM", comp=comp)
     b.body("hand_r", "radius_r", "wrist_r", W,
            [rot(Z, b.coord("wrist_flexion_r", 0, -70, 80, hc)),
@@ -355,40 +356,46 @@ def _arm(b: _Parts, parent: str, comp: str, free: bool) -> None:
     _hand(b, W, hc)
 
 
+# digits: segments, joints, proximal coordinates (name, lo, hi, axis), distal (name, lo, hi),
+# base position relative to the wrist JC (y of the fingers: see _hand) -- ranges in degrees
+_DIGITS = {
+    1: (("metacarpal1_r", "thumb_2_r", "thumb_3_r"), ("cmc1_r", "mcp1_r", "ip1_r"),
+        (("cmc1_abduction_r", -30, 50, X), ("cmc1_flexion_r", -20, 50, Z)),
+        (("mcp1_flexion_r", -10, 60), ("ip1_flexion_r", -15, 80)), (0.012, -0.030, 0.022)),
+    **{n: ((f"{f}_1_r", f"{f}_2_r", f"{f}_3_r"), (f"mcp{n}_r", f"pip{n}_r", f"dip{n}_r"),
+           ((f"mcp{n}_lateral_r", -20, 20, (-1.0, 0.0, 0.0)), (f"mcp{n}_flexion_r", -20, 90, Z)),
+           ((f"pip{n}_flexion_r", -5, 110), (f"dip{n}_flexion_r", -5, 80)), (0.0, dy, z))
+       for (n, (f, _)), dy, z in zip(FINGERS.items(), (0.003, 0.0, 0.005, 0.013),
+                                     (0.022, 0.0, -0.019, -0.036))},
+}
+
+
 def _hand(b: _Parts, W: np.ndarray, c: str) -> None:
     """Thumb and four fingers, 3 joints each, locked unless their markers are present."""
     b.marker("R.Hand", "hand_r", W + (-0.022, -0.050, 0.008), "RHand", fixed=True)
     mcp3 = -HAND * (1 - sum(FINGERS[3][1]))     # middle fingertip at hand length from the WJC
-    d = _unit((0.30, -0.80, 0.52))              # thumb: X palmar side, -Y distal, nail lateral
+    d = _unit((0.30, -0.80, 0.52))              # thumb frame: X palmar side, -Y distal, nail lateral
     n_ = _unit(np.array(Z) - d[2] * d)
     thumb_R = np.column_stack([-n_, -d, np.cross(-n_, -d)])
-    for n in range(1, 6):
+    for n, (segs, joints, prox, distal, base) in _DIGITS.items():
         k1, k2, k3 = kws = [f"RF{n}M1", f"RF{n}M2", {1: "RThumb", 3: "RMiddleFinger"}.get(n, f"RF{n}M3")]
         rules = (f"{k1} | {k2} | {k3}", f"{k1} & ({k2} | {k3})", f"{k2} & {k3}")  # SIMM 3.6
-        if n == 1:
-            segs, joints, R, p = ("metacarpal1_r", "thumb_2_r", "thumb_3_r"), ("cmc1_r", "mcp1_r", "ip1_r"), \
-                thumb_R, W + (0.012, -0.030, 0.022)
-            prox = [("cmc1_abduction_r", -30, 50, X), ("cmc1_flexion_r", -20, 50, Z)]
-            distal = [("mcp1_flexion_r", -10, 60), ("ip1_flexion_r", -15, 80)]
-            names, links = ["R.Thumb.M1", "R.Thumb.M2", "R.Thumb.M3"], THUMB
-        else:
-            finger, links = FINGERS[n]
-            segs, joints, R = [f"{finger}_{k}_r" for k in (1, 2, 3)], (f"mcp{n}_r", f"pip{n}_r", f"dip{n}_r"), np.eye(3)
-            p = W + (0, mcp3 + {2: 0.003, 3: 0.0, 4: 0.005, 5: 0.013}[n], {2: 0.022, 3: 0.0, 4: -0.019, 5: -0.036}[n])
-            prox = [(f"mcp{n}_lateral_r", -20, 20, (-1, 0, 0)), (f"mcp{n}_flexion_r", -20, 90, Z)]
-            distal = [(f"pip{n}_flexion_r", -5, 110), (f"dip{n}_flexion_r", -5, 80)]
-            names = [f"R.Finger{n}.M{m}" for m in (1, 2, 3)]
+        R, links = (thumb_R, THUMB) if n == 1 else (np.eye(3), FINGERS[n][1])
+        p = W + base + (0, 0 if n == 1 else mcp3, 0)
+        names = [f"R.Thumb.M{m}" if n == 1 else f"R.Finger{n}.M{m}" for m in (1, 2, 3)]
         steps = [[rot(ax, b.coord(cn, 0, lo, hi, c, requires=rules[0])) for cn, lo, hi, ax in prox]]
-        chain = [prox[1][0]]                    # free-coordinate fallbacks, nearest first
+        chain = [prox[1][0]]                    # fallbacks: the free proximal flexions, nearest first
         for (cn, lo, hi), rule in zip(distal, rules[1:]):
             steps.append([rot(Z, b.coord(cn, 0, lo, hi, c, requires=rule), fallbacks=chain[::-1])])
             chain.append(cn)
         for k in range(3):
-            b.body(segs[k], segs[k - 1] if k else "hand_r", joints[k], p, steps[k], group="R_HAND", comp=c, rot=R)
+            b.body(segs[k], segs[k - 1] if k else "hand_r", joints[k], p, steps[k], group="R_HAND",
+                   comp=c, rot=R)
             length = HAND * links[k]
             # M1/M2 on the dorsum at mid-phalanx, M3 on the nail (60 % along the distal phalanx)
             depth = ((0.012 if n == 1 else 0.013), 0.011, 0.010)[k]
-            b.marker(names[k], segs[k], p + R @ (-depth, -(0.6 if k == 2 else 0.5) * length, 0), kws[k], fixed=True)
+            b.marker(names[k], segs[k], p + R @ (-depth, -(0.6 if k == 2 else 0.5) * length, 0), kws[k],
+                     fixed=True)
             p = p + R @ (0, -length, 0)
 
 
@@ -482,8 +489,9 @@ def arm_model(side: str = "right") -> Model:
         b = _mirror(b)
     elif side != "right":
         raise ValueError(f"side must be 'right' or 'left', not {side!r}")
+    section = "3.4" if side == "right" else "3.5"
     return _assemble(f"{side}_arm", (
-        f"{side.capitalize()}-arm Mocap Model (counterpart of SIMM's {side}Arm.jnt, spec 3.{4 if side == 'right' else 5}): "
+        f"{side.capitalize()}-arm Mocap Model (counterpart of SIMM's {side}Arm.jnt, spec {section}): "
         "one arm without torso or pelvis markers - a 6-DOF floating clavicle carrying the shoulder "
         "marker, then shoulder, elbow, forearm, wrist and the five-finger hand, with the geometry "
         "of full_body; sources and conventions in docs/model.md."), b)
@@ -514,7 +522,8 @@ def write_models(out: str | Path) -> list[Path]:
 def main(argv: Sequence[str] | None = None) -> int:
     from .loaders import MODELS_DIR
 
-    ap = argparse.ArgumentParser(prog="python -m pipeline.model.builtin", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m pipeline.model.builtin",
+                                 description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=str(MODELS_DIR), help="output folder (default: configs/models)")
     args = ap.parse_args(argv)
     for p in write_models(args.out):
