@@ -132,8 +132,11 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         # coordinates held this step: not free, or at a bound with the gradient pushing out
         held = ~Fr | ((q <= lo_) & (g > 0)) | ((q >= hi_) & (g < 0))
         keep = (~held).to(dt)
-        Hs = H * keep.unsqueeze(1) * keep.unsqueeze(2) + torch.diag_embed(held.to(dt))
-        gs = g * keep
+        if bool(held.any()):
+            Hs = H * keep.unsqueeze(1) * keep.unsqueeze(2) + torch.diag_embed(held.to(dt))
+            gs = g * keep
+        else:  # the common case: nothing held, no copies
+            Hs, gs = H, g
         dg = Hs.diagonal(dim1=1, dim2=2).clamp_min(1e-12)
         Hd = Hs + lam.view(n, 1, 1) * torch.diag_embed(dg)
         L, info = torch.linalg.cholesky_ex(Hd)
@@ -157,8 +160,8 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
             s2 = -torch.cholesky_solve(gs2.unsqueeze(-1), L2).squeeze(-1) + dh
             qt = torch.where(ok2.unsqueeze(-1), torch.minimum(torch.maximum(q + s2, lo_), hi_), qt)
         step = qt - q
-        Hk = H * keep.unsqueeze(1) * keep.unsqueeze(2)
-        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hk @ step.unsqueeze(-1)).view(n))
+        # held coordinates have step 0, so Hs (identity on them) gives the model decrease
+        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n))
         small_g = gs.abs().amax(-1) <= opt.gtol
         tiny = good & (pred >= 0) & ((pred <= opt.ftol * E) | small_g
                                      | (step.abs().amax(-1) <= opt.xtol * 1e-3))
@@ -174,8 +177,11 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         dE = E - Et
         conv = tiny | (accept & ((step.abs().amax(-1) <= opt.xtol) | (dE <= opt.ftol * E)))
         q = torch.where(accept.unsqueeze(-1), qt, q)
-        H = torch.where(accept.view(n, 1, 1), Ht, H)
-        g = torch.where(accept.unsqueeze(-1), gt, g)
+        rej = ~accept
+        if bool(rej.any()):  # rejections are rare: patch those rows back instead of copying all
+            Ht[rej] = H[rej]
+            gt[rej] = g[rej]
+        H, g = Ht, gt
         E = torch.where(accept, Et, E)
         done = conv | (lam > 1e16)
         if bool(done.any()):
