@@ -1,0 +1,586 @@
+"""C3D through ezc3d: :func:`read_c3d`, :func:`write_c3d` and the :func:`check_c3d_structure` guard.
+
+ezc3d is C++: a hostile header can make it loop for ever, allocate gigabytes
+or read out of bounds (an empty POINT:USED, a negative description length, a
+CHAR parameter without dimensions, a 255^7-element parameter, ANALOG:SCALE
+shorter than ANALOG:USED, ...).  :func:`check_c3d_structure` therefore walks
+the header and the whole parameter section in Python first, recomputes the
+frame count and data size the way ezc3d 1.7 does (header words overridden by
+POINT:FRAMES, POINT:USED, POINT:RATE, ANALOG:RATE, ANALOG:USED), and refuses
+anything that does not fit in the file.  Marker semantics (labels, subjects,
+model outputs stored as points, invalid samples): ``docs/formats.md`` (C3D).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MarkerSetError, UnreadableTrialError
+from .readers import check_cells, duplicates, finish_trial, read_bytes
+from .trial import Trial
+from .units import infer_unit_from_magnitude, metres_per_unit
+
+__all__ = ["read_c3d", "write_c3d", "check_c3d_structure", "C3DLayout"]
+
+_FIX = "re-export the trial as C3D from the capture software"
+#: POINT parameters listing model outputs stored as points -> their type
+POINT_TYPE_LISTS = {"ANGLES": "angle", "FORCES": "force", "MOMENTS": "moment",
+                    "POWERS": "power", "SCALARS": "scalar", "REACTIONS": "reaction"}
+#: Plug-in-Gait "bone" points: segment + Origin/Anterior/Lateral/Proximal
+_BONE = re.compile(r"^(HED|PEL|TRX|[LR](?:CL|FE|FO|HN|HU|RA|TI|TO))([OALP])$")
+_GENERIC_LABEL = re.compile(r"^(?:[A-Za-z]{1,3}[_ ]?)?\d{1,5}$")  # M001, V_12, 7
+_CORTEX_MISSING = 9999999.0
+_MAX_RATE = 1e7  # Hz; anything above is a corrupt float
+
+
+@dataclass(frozen=True)
+class C3DLayout:
+    """What :func:`check_c3d_structure` found, in ezc3d's terms.
+
+    ``first_frame`` is 1-based (header word 4); ``frames`` and ``points`` are
+    what ezc3d will read; ``data_offset`` is the byte where frames start;
+    ``float_storage`` follows POINT:SCALE (as ezc3d does), ``header_float`` the
+    header's scale word; ``parameters`` maps ``(GROUP, NAME)`` to ``(type,
+    dims, values, byte offset of the values)``.
+    """
+
+    processor: str
+    points: int
+    frames: int
+    first_frame: int
+    rate: float
+    analogs: int
+    analog_per_frame: int
+    float_storage: bool
+    header_float: bool
+    data_offset: int
+    parameters: dict
+    groups: frozenset
+
+
+# =========================================================================== guard
+def check_c3d_structure(path: str | Path) -> C3DLayout:
+    """Validate a C3D header and parameter section without ezc3d; raise if unsafe.
+
+    Raises :class:`UnreadableTrialError` (with the path and the reason) for a
+    file ezc3d could crash, hang or over-allocate on, or whose data section is
+    shorter than its header declares (a truncated file).
+    """
+    path = Path(path)
+    size = os.path.getsize(path) if path.is_file() else 0
+    head = read_bytes(path, limit=512)
+    if len(head) < 512:
+        raise UnreadableTrialError(f"truncated C3D: {len(head)} bytes, shorter than the "
+                                   "512-byte header", path=path, fix=_FIX)
+    block, key = head[0], head[1]
+    if key != 0x50 or block == 0:
+        raise UnreadableTrialError("not a C3D file (header key 0x50 missing)", path=path,
+                                   fix="pass a .c3d file")
+    poff = (block - 1) * 512
+    if poff < 512 or poff + 4 > size:
+        raise UnreadableTrialError(f"C3D parameter section (block {block}) lies outside the "
+                                   f"{size}-byte file", path=path, fix=_FIX)
+    buf = read_bytes(path, limit=poff + 4)
+    p_start, p_key, _n_blocks, proc = buf[poff:poff + 4]
+    if p_key == 0 and p_start == 0:  # Qualisys writes zeros here; ezc3d accepts it
+        p_start, p_key = 1, 0x50
+    if p_key != 0x50 or p_start == 0:
+        raise UnreadableTrialError("C3D parameter section does not start with key 0x50",
+                                   path=path, fix=_FIX)
+    if proc not in (84, 85):
+        kind = "big-endian (MIPS/SGI)" if proc == 86 else f"unknown ({proc})"
+        raise UnreadableTrialError(f"C3D processor type {kind} is not supported by ezc3d",
+                                   path=path, fix="convert the file to an Intel (PC) C3D")
+    dec = proc == 85
+    w = struct.unpack_from("<12H", head, 0)
+    h_scale, h_rate = _floats(head[12:16] + head[20:24], dec)
+    data_block = w[8]
+    data_offset = (data_block - 1) * 512
+    if data_block <= block or data_offset > size:
+        raise UnreadableTrialError(f"C3D data start block {data_block} is outside the file or "
+                                   f"before the parameters (block {block})", path=path, fix=_FIX)
+    buf = read_bytes(path, limit=data_offset)
+    params, groups = _parse_parameters(buf, poff + 4 + p_start - 1, data_offset, dec, path)
+    return _layout(params, groups, w, h_scale, h_rate, size, data_offset, dec, path)
+
+
+def _floats(raw: bytes, dec: bool) -> np.ndarray:
+    """float32 values from Intel (IEEE little-endian) or DEC bytes, as float64."""
+    b = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 4)
+    if dec:  # DEC F-float -> IEEE: swap words, exponent bias differs by 2 (ezc3d's rule)
+        b = np.stack([b[:, 2], b[:, 3], b[:, 0], np.where(b[:, 1] != 0, b[:, 1] - 1, 0)], 1)
+    return np.ascontiguousarray(b, dtype=np.uint8).view("<f4").ravel().astype(np.float64)
+
+
+def _parse_parameters(buf: bytes, pos: int, limit: int, dec: bool, path: Path):
+    """Walk the group/parameter records: ``({(GROUP, NAME): (type, dims, values, offset)},
+    group names)``.
+
+    Every length byte is checked against ``limit`` (the data start) before use,
+    and each record must end exactly where its next-pointer says, as ezc3d
+    requires.
+    """
+    groups: dict[int, str] = {}
+    raw: list[tuple[int, str, int, tuple, bytes, int]] = []
+    limit = min(limit, len(buf))
+
+    def bad(msg: str):
+        return UnreadableTrialError(f"corrupt C3D parameter section: {msg}", path=path, fix=_FIX)
+
+    while True:
+        if pos < limit and buf[pos] == 0:  # a zero name length ends the section
+            break
+        if pos + 4 > limit:
+            raise bad(f"record at byte {pos} runs past the parameter section")
+        nchar, gid = struct.unpack_from("<bb", buf, pos)
+        n = abs(nchar)
+        q = pos + 2 + n
+        if q + 2 > limit:
+            raise bad(f"record at byte {pos} runs past the parameter section")
+        name = buf[pos + 2:q].decode("latin-1")
+        (offset,) = struct.unpack_from("<H", buf, q)
+        nxt = q + offset if offset else 0
+        q += 2
+        if gid == 0:
+            raise bad(f"record {name!r} has group id 0")
+        if gid < 0:
+            desc_at = q
+        else:
+            if q + 2 > limit:
+                raise bad(f"parameter {name!r} is cut short")
+            ptype, ndim = struct.unpack_from("<bb", buf, q)
+            if ptype not in (-1, 1, 2, 4) or not 0 <= ndim <= 7 or (ptype == -1 and ndim == 0):
+                raise bad(f"parameter {name!r} has type {ptype} with {ndim} dimension(s)")
+            dims = tuple(buf[q + 2:q + 2 + ndim])
+            count = int(np.prod(dims, dtype=object)) if ndim else 1
+            data_at = q + 2 + ndim
+            desc_at = data_at + count * abs(ptype)
+            if desc_at + 1 > limit:
+                raise bad(f"parameter {name!r} declares {count} values, more than the section "
+                          "holds")
+            raw.append((gid, name, ptype, dims, buf[data_at:desc_at], data_at))
+        if desc_at + 1 > limit:
+            raise bad(f"group {name!r} is cut short")
+        (dlen,) = struct.unpack_from("<b", buf, desc_at)
+        end = desc_at + 1 + dlen
+        if dlen < 0 or end > limit:
+            raise bad(f"record {name!r} has description length {dlen}")
+        if gid < 0:
+            groups[-gid] = name
+        if nxt == 0:
+            break
+        if nxt != end:
+            raise bad(f"record {name!r} ends at byte {end} but points to {nxt}")
+        pos = nxt
+    # ezc3d: a group name resolves to its lowest id; a repeated parameter replaces the earlier
+    first_id: dict[str, int] = {}
+    for gid in sorted(groups):
+        first_id.setdefault(groups[gid], gid)
+    out: dict = {}
+    for gid, name, ptype, dims, data, at in raw:
+        gname = groups.get(gid, "")
+        if first_id.get(gname, gid) == gid:
+            out[(gname, name)] = (ptype, dims, _values(ptype, data, dec), at)
+    return out, frozenset(groups.values())
+
+
+def _values(ptype: int, data: bytes, dec: bool):
+    if ptype == -1:
+        return data
+    if ptype == 1:
+        return np.frombuffer(data, dtype="i1").astype(np.float64)
+    if ptype == 2:
+        return np.frombuffer(data, dtype="<i2").astype(np.float64)
+    return _floats(data, dec)
+
+
+def _layout(params, groups, w, h_scale, h_rate, size, data_offset, dec, path) -> C3DLayout:
+    """Frame count, rates and data size as ezc3d computes them; refuse what does not fit."""
+
+    def num(group: str, name: str, default: float) -> float:
+        p = params.get((group, name))
+        if p is None:
+            return default
+        ptype, _dims, values, _at = p
+        if ptype == -1 or len(values) == 0 or not np.isfinite(values[0]):
+            raise UnreadableTrialError(f"C3D parameter {group}:{name} is empty, text or not a "
+                                       "finite number", path=path, fix=_FIX)
+        return float(values[0])
+
+    def count(group: str, base: str) -> int:
+        return sum(len(params[k][2]) for k in _continuations(params, group, base))
+
+    points = int(num("POINT", "USED", 0))
+    frames_param = int(num("POINT", "FRAMES", 0))
+    point_rate = num("POINT", "RATE", 0.0)
+    analog_rate = num("ANALOG", "RATE", 0.0)
+    analogs = int(num("ANALOG", "USED", 0))
+    num("POINT", "SCALE", -1.0)
+    num("ANALOG", "GEN_SCALE", 1.0)
+    for what, v in (("POINT:USED", points), ("ANALOG:USED", analogs)):
+        if v < 0:
+            raise UnreadableTrialError(f"C3D {what} is negative ({v})", path=path, fix=_FIX)
+    for what, v in (("POINT:RATE", point_rate), ("ANALOG:RATE", analog_rate)):
+        if not 0 <= v <= _MAX_RATE:
+            raise UnreadableTrialError(f"C3D {what} = {v} Hz is not a frame rate", path=path,
+                                       fix=_FIX)
+    rate = point_rate
+    if int(point_rate * 1e4) == _trunc(h_rate * 1e4) or (point_rate == 0 and points):
+        rate = h_rate
+    if not (np.isfinite(rate) and 0 <= rate <= _MAX_RATE):
+        raise UnreadableTrialError(f"C3D frame rate {rate} is not a frame rate", path=path,
+                                   fix=_FIX)
+    ratio = w[9]
+    if int(point_rate) != 0 and int(analog_rate / point_rate) != ratio:
+        if not (ratio == 1 and "SHADOW" in groups):
+            ratio = int(analog_rate / point_rate)
+    n_analogs = analogs if ratio else 0
+    first0 = w[3] - 1 if w[3] else 0
+    last0 = w[4] - 1 if (w[4] and w[3]) else w[4]
+    rotation = "ROTATION" in groups
+    frames = 0
+    if points or n_analogs or rotation:
+        frames = frames_param if frames_param else last0 - first0 + 1
+    if frames < 0 or frames > 16 * size:
+        raise UnreadableTrialError(f"C3D frame count is impossible (first {w[3]}, last {w[4]}, "
+                                   f"POINT:FRAMES {frames_param})", path=path, fix=_FIX)
+    # ezc3d 1.7 picks float/int per point from POINT:SCALE(2,3...) (the first entry
+    # for points beyond the list) but for analogs from the header's scale word
+    scales = np.concatenate([params[k][2] for k in _continuations(params, "POINT", "SCALE")]
+                            or [np.array([-1.0])])
+    point_float = np.where(np.arange(points) < scales.size,
+                           scales[np.minimum(np.arange(points), scales.size - 1)],
+                           scales[0]) < 0
+    float_storage = bool(point_float.all())
+    per_frame = (int(point_float.sum()) * 16 + int((~point_float).sum()) * 8
+                 + ratio * n_analogs * (4 if h_scale < 0 else 2))
+    if frames and not per_frame and not rotation:
+        raise UnreadableTrialError(f"C3D declares {frames} frames but no samples per frame",
+                                   path=path, fix=_FIX)
+    need = frames * per_frame
+    # ezc3d allocates ANALOG:RATE/POINT:RATE subframes per frame even without channels
+    if frames * ratio > size:
+        raise UnreadableTrialError(f"C3D analog rate ratio {ratio} x {frames} frames does not "
+                                   "fit in the file", path=path, fix=_FIX)
+    if data_offset + need > size:
+        raise UnreadableTrialError(
+            f"truncated C3D: {frames} frames x {points} points + {n_analogs} analog channels "
+            f"need {need} bytes after byte {data_offset}, the file has {size - data_offset}",
+            path=path, fix=_FIX)
+    if n_analogs and frames and "SHADOW" not in groups:
+        for base in ("SCALE", "OFFSET"):
+            if count("ANALOG", base) < n_analogs:
+                raise UnreadableTrialError(f"C3D ANALOG:{base} has fewer entries than "
+                                           f"ANALOG:USED = {n_analogs}", path=path, fix=_FIX)
+    if rotation:
+        _check_rotation(params, num, frames, rate, size, path)
+    return C3DLayout(processor="dec" if dec else "intel", points=points, frames=frames,
+                     first_frame=max(int(w[3]), 1), rate=float(rate), analogs=n_analogs,
+                     analog_per_frame=ratio, float_storage=float_storage,
+                     header_float=bool(h_scale < 0), data_offset=data_offset,
+                     parameters=params, groups=groups)
+
+
+def _continuations(params, group: str, base: str) -> list:
+    """Keys of BASE, BASE2, BASE3, ... while they exist (ezc3d concatenates them)."""
+    keys, i, name = [], 2, base
+    while (group, name) in params:
+        keys.append((group, name))
+        name, i = f"{base}{i}", i + 1
+    return keys
+
+
+def _trunc(x: float) -> int | None:
+    return int(x) if np.isfinite(x) and abs(x) < 2**62 else None
+
+
+def _check_rotation(params, num, frames, rate, size, path) -> None:
+    """ezc3d reads ROTATION:USED/DATA_START/RATIO (or RATE) unchecked and sizes by them."""
+    for name in ("USED", "DATA_START"):
+        if ("ROTATION", name) not in params:
+            raise UnreadableTrialError(f"C3D ROTATION group lacks {name}", path=path, fix=_FIX)
+    used = num("ROTATION", "USED", 0)
+    num("ROTATION", "DATA_START", 0)
+    if ("ROTATION", "RATIO") in params:
+        ratio = num("ROTATION", "RATIO", 0)
+    elif ("ROTATION", "RATE") in params and rate > 0:
+        ratio = num("ROTATION", "RATE", 0) / rate
+    else:
+        raise UnreadableTrialError("C3D ROTATION group lacks RATIO/RATE", path=path, fix=_FIX)
+    if not (0 <= used and 0 <= ratio <= 1e4) or frames * max(ratio, 1) > 16 * size \
+            or frames * ratio * used * 68 > size:
+        raise UnreadableTrialError("C3D ROTATION data does not fit in the file", path=path,
+                                   fix=_FIX)
+
+
+# =========================================================================== reader
+def read_c3d(path: str | Path, *, vocabulary=None, subject: str | None = None) -> Trial:
+    """Read the markers of a C3D file: positions ``(F, M, 3)`` metres, NaN = invalid.
+
+    Invalid samples: residual < 0, exact (0, 0, 0), Cortex's 9999999.  Model
+    outputs stored as points (POINT:ANGLES/FORCES/MOMENTS/POWERS/SCALARS/
+    REACTIONS, Plug-in-Gait bones ``<SEG>O/A/L/P``, ``CentreOfMass*``) are not
+    markers: they go to ``metadata["derived_points"]`` (name -> ``(F, 3)``;
+    bones and centre of mass in metres, the others raw) with their type in
+    ``metadata["derived_point_types"]``.  ``Subject:`` prefixes listed in
+    SUBJECTS:LABEL_PREFIXES are stripped.  With several subjects and
+    ``subject=None``, ``Trial.subject`` is the one with most markers; the
+    other subjects' markers keep their prefixed label, and
+    ``metadata["subjects"]`` gives each marker's subject.  ``subject="X"``
+    keeps only subject X's points.
+    """
+    path = Path(path)
+    layout = check_c3d_structure(path)
+    c = _open_ezc3d(path)
+    prm = c["parameters"]
+    warnings: list[str] = []
+    pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, N, F)
+    n, f = pts.shape[1], pts.shape[2]
+    if n == 0 or f == 0:
+        raise UnreadableTrialError(f"C3D file holds no point data ({n} points, {f} frames)",
+                                   path=path, fix=_FIX)
+    check_cells(path, f, n, os.path.getsize(path))
+    xyz = pts[:3].transpose(2, 1, 0).copy()  # (F, N, 3)
+    res = np.asarray(c["data"]["meta_points"]["residuals"], dtype=np.float64)[0].T
+    if layout.header_float != layout.float_storage:
+        warnings.append("header scale and POINT:SCALE disagree on float vs integer storage; "
+                        "POINT:SCALE was followed (as ezc3d does)")
+    invalid = (res < 0) | ~np.isfinite(xyz).all(axis=2)
+    zero = (xyz == 0).all(axis=2) & ~invalid
+    cortex = (np.abs(xyz.mean(axis=2) - _CORTEX_MISSING) < 1.0) & ~invalid
+    labels, kinds, subjects = _classify(prm, n, warnings)
+    marker = kinds == "marker"
+    positional = marker | (kinds == "bone") | (kinds == "centre_of_mass")
+    for mask, what in ((zero, "exact (0, 0, 0)"), (cortex, "Cortex 9999999")):
+        k = int((mask & positional[None, :]).sum())
+        if k:
+            warnings.append(f"{k} sample(s) at {what} treated as missing")
+        invalid |= mask & positional[None, :]
+    xyz[invalid] = np.nan
+
+    keep, names, main = _select(labels, subjects, marker, subject, path, warnings)
+    units = (_strings(prm, "POINT", "UNITS") or [""])[0].strip()
+    if not units:
+        units = infer_unit_from_magnitude(xyz[:, keep])
+        warnings.append(f"no POINT:UNITS; inferred {units!r} from the coordinate magnitudes")
+    factor = metres_per_unit(units, path=path)
+    derived, types = {}, {}
+    dkeep, dnames, _ = _select(labels, subjects, ~marker, subject, path, [], main=main)
+    for i, name in zip(np.flatnonzero(dkeep), dnames):
+        types[name] = kinds[i]
+        derived[name] = xyz[:, i] * (factor if positional[i] else 1.0)
+    meta = {
+        "derived_points": derived,
+        "derived_point_types": types,
+        "subjects": tuple(subjects[i] for i in np.flatnonzero(keep)),
+        "labels": tuple(labels[i] for i in np.flatnonzero(keep)),
+        "processing": _processing(prm),
+        "subjects_group": _group(prm, "SUBJECTS"),
+        "manufacturer": _group(prm, "MANUFACTURER"),
+        "point_scale": _first(prm, "POINT", "SCALE", -1.0),
+        "analog_channels": layout.analogs,
+    }
+    return finish_trial(path=path, fmt="c3d", names=names, positions=xyz[:, keep] * factor,
+                        rate=_rate(c, layout, path), first_frame=_first_frame(prm, layout,
+                        warnings), units=units, vocabulary=vocabulary, subject=main,
+                        warnings=warnings, metadata=meta)
+
+
+def _open_ezc3d(path: Path):
+    import ezc3d
+
+    try:
+        return ezc3d.c3d(str(path))
+    except (RuntimeError, ValueError, OSError, IndexError, TypeError, MemoryError,
+            OverflowError) as e:
+        raise UnreadableTrialError(f"ezc3d cannot read it: {e}", path=path, fix=_FIX) from None
+
+
+def _strings(prm, group: str, name: str) -> list[str]:
+    """A CHAR parameter with its continuations (LABELS, LABELS2, ...), stripped."""
+    out, i, key = [], 2, name
+    while group in prm and key in prm[group]:
+        v = prm[group][key]["value"]
+        out += [s.strip() for s in v] if isinstance(v, list) else []
+        key, i = f"{name}{i}", i + 1
+    return out
+
+
+def _first(prm, group: str, name: str, default: float) -> float:
+    try:
+        v = np.asarray(prm[group][name]["value"], dtype=np.float64).ravel()
+    except (KeyError, TypeError, ValueError):
+        return default
+    return float(v[0]) if v.size else default
+
+
+def _group(prm, group: str) -> dict:
+    out = {}
+    for k, v in (prm[group].items() if group in prm else ()):
+        if k != "__METADATA__":
+            val = v["value"]
+            out[k] = val.tolist() if isinstance(val, np.ndarray) else list(val)
+    return out
+
+
+def _processing(prm) -> dict[str, float]:
+    """PROCESSING scalars (Vicon subject measurements) as stored: name -> float."""
+    out = {}
+    for k, v in (prm["PROCESSING"].items() if "PROCESSING" in prm else ()):
+        if k != "__METADATA__" and v["type"] in (1, 2, 4) and np.size(v["value"]) == 1:
+            out[k] = float(np.asarray(v["value"]).ravel()[0])
+    return out
+
+
+def _classify(prm, n: int, warnings: list[str]):
+    """Labels, kind and subject of each of the ``n`` points (before selection)."""
+    labels = _strings(prm, "POINT", "LABELS")[:n]
+    if len(labels) < n:
+        warnings.append(f"POINT:LABELS names {len(labels)} of {n} points; the rest are "
+                        "called 'unlabeled_<i>'")
+        labels += [f"unlabeled_{i + 1}" for i in range(len(labels), n)]
+    labels = [lab or f"unlabeled_{i + 1}" for i, lab in enumerate(labels)]
+    company = " ".join(_strings(prm, "MANUFACTURER", "COMPANY")).lower()
+    if "motion analysis" in company:  # EVaRT/Cortex keep the real name in DESCRIPTIONS
+        descs = _strings(prm, "POINT", "DESCRIPTIONS")
+        swapped = 0
+        for i, d in enumerate(descs[:n]):
+            if d and d != labels[i] and (_GENERIC_LABEL.match(labels[i]) or
+                                         d.startswith(labels[i])):
+                labels[i], swapped = d, swapped + 1
+        if swapped:
+            warnings.append(f"{swapped} generic POINT:LABELS replaced by POINT:DESCRIPTIONS "
+                            "(Motion Analysis file)")
+    prefixes = _strings(prm, "SUBJECTS", "LABEL_PREFIXES")
+    snames = _strings(prm, "SUBJECTS", "NAMES")
+    owner = {p: (snames[k] if k < len(snames) and snames[k] else p.rstrip(":"))
+             for k, p in enumerate(prefixes) if p}
+    subjects: list[str | None] = []
+    bare = []
+    for lab in labels:
+        p = next((p for p in sorted(owner, key=len, reverse=True) if lab.startswith(p)
+                  and len(lab) > len(p)), None)
+        subjects.append(owner[p] if p else (snames[0] if len(snames) == 1 and snames[0]
+                                            else None))
+        bare.append(lab[len(p):] if p else lab)
+    typed = {}
+    lists = dict(POINT_TYPE_LISTS)
+    tg = _strings(prm, "POINT", "TYPE_GROUPS")
+    for lst, prefix in zip(tg[::2], tg[1::2]):
+        lists.setdefault(lst, prefix.lower())
+    for lst, kind in lists.items():
+        for lab in _strings(prm, "POINT", lst):
+            typed[lab] = kind
+    present = set(zip(subjects, bare))
+    kinds = []
+    for lab, b, s in zip(labels, bare, subjects):
+        m = _BONE.match(b)
+        if lab in typed or b in typed:
+            kinds.append(typed.get(lab, typed.get(b)))
+        elif m and all((s, m.group(1) + c) in present for c in "OALP"):
+            kinds.append("bone")
+        elif b.startswith("CentreOfMass"):
+            kinds.append("centre_of_mass")
+        else:
+            kinds.append("marker")
+    return bare, np.array(kinds, dtype=object), subjects
+
+
+def _select(bare, subjects, which, subject, path, warnings, main=None):
+    """Points to keep among ``which`` and their names; the trial's subject."""
+    idx = np.flatnonzero(which)
+    present = [s for s in dict.fromkeys(subjects[i] for i in idx) if s is not None]
+    if subject is not None:
+        if main is None and subject not in present:
+            raise MarkerSetError(f"no subject {subject!r} in the file (subjects: {present})",
+                                 path=path, fix=f"pass one of {present}")
+        main = subject
+        idx = np.array([i for i in idx if subjects[i] == subject], dtype=np.int64)
+    elif main is None:
+        counts = {s: sum(subjects[i] == s for i in idx) for s in present}
+        main = max(present, key=lambda s: counts[s]) if present else None
+        if len(present) > 1:
+            warnings.append(f"{len(present)} subjects in the file "
+                            f"({', '.join(f'{s}: {counts[s]}' for s in present)} markers); "
+                            f"trial subject {main!r}, other subjects' markers keep their "
+                            "prefixed labels")
+    labels = {i: lab for i, lab in enumerate(bare)}
+    names = [labels[i] if subjects[i] in (main, None) else f"{subjects[i]}:{labels[i]}"
+             for i in idx]
+    dup = duplicates(names)
+    if dup:
+        raise MarkerSetError(f"duplicate point label(s) {dup}", path=path, marker=dup[0],
+                             fix="rename them in the capture software, or pass subject=... "
+                             "to read one subject")
+    keep = np.zeros(len(bare), dtype=bool)
+    keep[idx] = True
+    return keep, names, main
+
+
+def _rate(c, layout: C3DLayout, path: Path) -> float:
+    rate = float(c["header"]["points"]["frame_rate"])
+    if not (np.isfinite(rate) and rate > 0):
+        raise UnreadableTrialError(f"C3D frame rate is {rate}", path=path,
+                                   fix="set POINT:RATE to the capture rate")
+    return float(str(np.float32(rate)))  # the decimal the writer meant, not float32 noise
+
+
+def _first_frame(prm, layout: C3DLayout, warnings: list[str]) -> int:
+    """Header word 4, unless TRIAL:ACTUAL_START_FIELD (two u16, low first) says otherwise."""
+    first = layout.first_frame
+    try:
+        lo, hi = (int(v) & 0xFFFF for v in np.ravel(prm["TRIAL"]["ACTUAL_START_FIELD"]["value"])[:2])
+    except (KeyError, ValueError, TypeError):
+        return first
+    actual = lo + (hi << 16)
+    if actual >= 1 and actual != first:
+        warnings.append(f"header first frame {first} differs from TRIAL:ACTUAL_START_FIELD "
+                        f"{actual}; using {actual}")
+        return actual
+    return first
+
+
+# =========================================================================== writer
+def write_c3d(path: str | Path, trial: Trial, *, units: str = "mm") -> Path:
+    """Write ``trial``'s markers as a float C3D with ezc3d (residual -1 where missing).
+
+    Coordinates in ``units``; POINT:RATE = ``trial.rate``; the header's first
+    frame = ``trial.first_frame``; SUBJECTS:NAMES = ``trial.subject`` if set.
+    Returns the path.
+    """
+    import ezc3d
+
+    path = Path(path)
+    factor = metres_per_unit(units, path=path)
+    if trial.n_frames == 0 or trial.n_markers == 0:
+        raise UnreadableTrialError("cannot write a C3D without frames or markers", path=path,
+                                   fix="pass a trial with data")
+    dup = duplicates(trial.names)
+    if dup or not all(trial.names):
+        raise MarkerSetError(f"marker names must be unique and non-empty (duplicates {dup})",
+                             path=path, fix="rename the markers before writing")
+    ok = trial.mask.T  # (M, F)
+    pts = np.zeros((4, trial.n_markers, trial.n_frames))
+    pts[:3] = np.where(ok[None], trial.positions.transpose(2, 1, 0) / factor, 0.0)
+    pts[3] = 1.0
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([trial.rate])
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(trial.names)
+    c["data"]["points"] = pts
+    c["data"]["meta_points"]["residuals"] = np.where(ok, 0.0, -1.0)[None]
+    c["header"]["points"]["first_frame"] = int(trial.first_frame) - 1  # ezc3d is 0-based
+    c.add_parameter("POINT", "UNITS", [units])
+    if trial.subject:
+        c.add_parameter("SUBJECTS", "NAMES", [trial.subject])
+        c.add_parameter("SUBJECTS", "USED", 1)
+        c.add_parameter("SUBJECTS", "USES_PREFIXES", 0)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.c3d")
+    c.write(str(tmp))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,202 @@
+"""``read_trial(path)``: one TRC, TRB or C3D file -> :class:`~pipeline.io.trial.Trial`.
+
+The extension picks the reader (``.trc``, ``.trb``, ``.c3d``, any case), but
+the first bytes decide whether the file really is that format: a C3D renamed
+to ``.trc`` or an OpenSim ``.mot`` passed as a trial is refused with an error
+that says what the file looks like and how to fix it, instead of failing deep
+inside a parser.  The helpers here (:func:`read_bytes`, :func:`sniff`,
+:func:`finish_trial`) are shared by the three format modules.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import UnreadableTrialError
+from .trial import Trial
+
+__all__ = ["read_trial", "sniff", "TRIAL_EXTENSIONS"]
+
+log = logging.getLogger(__name__)
+
+#: extension -> format name
+TRIAL_EXTENSIONS = {".trc": "trc", ".trb": "trb", ".c3d": "c3d"}
+
+_TRB_MAGIC = b"\x00\x00\x00\x00\xff\xff\xff\xff"
+_SNIFF_BYTES = 4096
+
+
+def read_trial(path: str | Path, *, vocabulary=None) -> Trial:
+    """Read one marker trial; positions ``(F, M, 3)`` in metres, NaN where missing.
+
+    ``vocabulary`` (default :func:`pipeline.markers.default_vocabulary`) maps
+    marker names to canonical keywords (``Trial.keywords``).  Raises
+    :class:`UnreadableTrialError` for a missing, empty, truncated, corrupt or
+    mislabelled file and :class:`MarkerSetError` for duplicate marker names.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    head = read_bytes(p, limit=_SNIFF_BYTES)
+    found = sniff(head)
+    want = TRIAL_EXTENSIONS.get(ext)
+    if want is None:
+        hint = (f"its content looks like {_DESCRIPTION[found]}: rename it to .{found}"
+                if found in TRIAL_EXTENSIONS.values()
+                else "trials must be .trc, .trb or .c3d files")
+        raise UnreadableTrialError(
+            f"unknown trial file extension {p.suffix or '(none)'!r}; content looks like "
+            f"{_DESCRIPTION.get(found, found)}", path=p, fix=hint)
+    if found != want:
+        if found in TRIAL_EXTENSIONS.values():
+            fix = f"the content is {_DESCRIPTION[found]}: rename the file to {p.stem}.{found}"
+        else:
+            fix = f"export the trial as {_DESCRIPTION[want]} (or pick the right file)"
+        raise UnreadableTrialError(
+            f"file named .{want} but its content looks like {_DESCRIPTION.get(found, found)}",
+            path=p, fix=fix)
+    if want == "trc":
+        from .trc import read_trc
+
+        return read_trc(p, vocabulary=vocabulary)
+    if want == "trb":
+        from .trb import read_trb
+
+        return read_trb(p, vocabulary=vocabulary)
+    from .c3d import read_c3d
+
+    return read_c3d(p, vocabulary=vocabulary)
+
+
+_DESCRIPTION = {
+    "trc": "a TRC text trajectory file",
+    "trb": "a Motion Analysis TRB binary file",
+    "c3d": "a C3D file",
+    "mot": "an OpenSim/SIMM motion or storage file (.mot/.sto), not marker trajectories",
+    "xml": "an XML document (an OpenSim .osim model or setup file?)",
+    "jnt": "a SIMM joint file (.jnt), not marker trajectories",
+    "zip": "a ZIP/gzip archive (unpack it first)",
+    "text": "text that is not a TRC file (no 'PathFileType' first line)",
+    "binary": "unrecognised binary data",
+}
+
+
+def sniff(head: bytes) -> str:
+    """Name the format of a file from its first bytes.
+
+    Returns ``"trc"``, ``"trb"``, ``"c3d"`` or a non-trial kind (``"mot"``,
+    ``"xml"``, ``"jnt"``, ``"zip"``, ``"text"``, ``"binary"``).
+    """
+    if head.startswith(_TRB_MAGIC):
+        return "trb"
+    # C3D: byte 1 is the key 0x50, byte 0 the (1-based) parameter block number;
+    # a real header has NUL bytes (high bytes of small counts), text never does
+    if (len(head) >= 2 and head[1] == 0x50 and 1 <= head[0] <= 127
+            and (b"\x00" in head[:512] or len(head) < 8)):
+        return "c3d"
+    if head[:2] in (b"PK", b"\x1f\x8b"):
+        return "zip"
+    if b"\x00" in head:
+        return "binary"
+    text = head.decode("latin-1").lstrip("\ufeff\xef\xbb\xbf \t\r\n")
+    low = text.lower()
+    if low.startswith("pathfiletype"):
+        return "trc"
+    if low.startswith("<?xml") or low.startswith("<"):
+        return "xml"
+    if "endheader" in low:
+        return "mot"
+    if "beginsegment" in low or "beginjoint" in low or "begingencoord" in low:
+        return "jnt"
+    return "text"
+
+
+def read_bytes(path: Path, *, limit: int | None = None) -> bytes:
+    """The file's bytes (at most ``limit``); a missing, unreadable or empty file raises."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read() if limit is None else f.read(limit)
+    except FileNotFoundError:
+        raise UnreadableTrialError("file not found", path=path,
+                                   fix="check the path and the file name") from None
+    except IsADirectoryError:
+        raise UnreadableTrialError("is a directory, not a trial file", path=path,
+                                   fix="pass the .trc/.trb/.c3d file inside it") from None
+    except OSError as e:
+        raise UnreadableTrialError(f"cannot open the file: {e.strerror or e}", path=path,
+                                   fix="check the file permissions") from None
+    if not data:
+        raise UnreadableTrialError("empty file (0 bytes)", path=path,
+                                   fix="re-export the trial; the file was not written")
+    return data
+
+
+def check_cells(path: Path, n_frames: int, n_markers: int, file_size: int) -> None:
+    """Refuse an output of ``n_frames * n_markers`` samples out of proportion to the file.
+
+    Every reader calls this before allocating ``(F, M, 3)`` so that a corrupt
+    count cannot ask for gigabytes: at most 16 samples per byte of input (or
+    4 M samples for small files) -- real files use 1-30 bytes per sample.
+    """
+    cells = int(n_frames) * int(n_markers)
+    if cells > max(1 << 22, 16 * int(file_size)):
+        raise UnreadableTrialError(
+            f"declares {n_frames} frames x {n_markers} markers, far more samples than a "
+            f"{file_size}-byte file can hold (corrupt header?)", path=path,
+            fix="re-export the trial from the capture software")
+
+
+def finish_trial(
+    *,
+    path: Path,
+    fmt: str,
+    names: Sequence[str],
+    positions: np.ndarray,
+    rate: float,
+    first_frame: int,
+    units: str,
+    vocabulary=None,
+    subject: str | None = None,
+    time: np.ndarray | None = None,
+    warnings: Sequence[str] = (),
+    metadata: Mapping[str, Any] | None = None,
+) -> Trial:
+    """Build the :class:`Trial` every reader returns: keywords filled, warnings logged.
+
+    ``positions`` ``(F, M, 3)`` float64 metres (NaN = missing).
+    """
+    if vocabulary is None:
+        from ..markers import default_vocabulary
+
+        vocabulary = default_vocabulary()
+    names = tuple(names)
+    for w in warnings:
+        log.warning("%s: %s", path, w)
+    return Trial(
+        path=Path(path),
+        format=fmt,
+        names=names,
+        keywords=tuple(vocabulary.keywords_for(names)),
+        positions=np.ascontiguousarray(positions, dtype=np.float64),
+        rate=float(rate),
+        first_frame=int(first_frame),
+        units=units,
+        subject=subject,
+        time=time,
+        warnings=tuple(warnings),
+        metadata=dict(metadata or {}),
+    )
+
+
+def duplicates(names: Sequence[str]) -> list[str]:
+    """Names that occur more than once, in first-seen order."""
+    seen: set[str] = set()
+    dup: list[str] = []
+    for n in names:
+        if n in seen and n not in dup:
+            dup.append(n)
+        seen.add(n)
+    return dup
