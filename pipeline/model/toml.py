@@ -125,15 +125,40 @@ class _Ctx:
             raise self.fail(where, f"expected {n} numbers, got {v!r}")
         return tuple(self.num(where, x) for x in v)
 
+    def boolean(self, where: str, v: Any) -> bool:
+        if not isinstance(v, bool):
+            raise self.fail(where, f"expected true or false, got {v!r}")
+        return v
+
+    def string(self, where: str, v: Any, *, optional: bool = False) -> str | None:
+        if v is None and optional:
+            return None
+        if not isinstance(v, str) or not v.strip():
+            raise self.fail(where, f"expected a non-empty string, got {v!r}")
+        return v
+
+    def strings(self, where: str, v: Any) -> tuple[str, ...]:
+        if not isinstance(v, (list, tuple)):
+            raise self.fail(where, f"expected a list of names, got {v!r}")
+        return tuple(self.string(where, x) for x in v)  # type: ignore[misc]
+
+    def tables(self, where: str, v: Any) -> list:
+        if not isinstance(v, list) or not all(isinstance(x, Mapping) for x in v):
+            raise self.fail(where, "expected an array of tables ([[...]] entries)")
+        return v
+
     def nums(self, where: str, v: Any) -> tuple[float, ...]:
         if not isinstance(v, (list, tuple)):
             raise self.fail(where, f"expected a list of numbers, got {v!r}")
         return tuple(self.num(where, x) for x in v)
 
 
-def load_toml_model(path: str | Path) -> Model:
+def load_toml_model(path: str | Path, **options: Any) -> Model:
     """Read a model TOML file (see the module docstring for the layout)."""
     p = Path(path)
+    if options:
+        raise ModelError(f"TOML models take no loader options, got {sorted(options)}", path=p,
+                         fix="options such as defines= apply to SIMM .jnt files only")
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
@@ -152,6 +177,8 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
     cx.keys("top level", data, _TOP, {"model", "segments"})
     head = data["model"]
     cx.keys("[model]", head, _MODEL, {"name"})
+    if not isinstance(head.get("metadata", {}), Mapping):
+        raise cx.fail("[model].metadata", "expected a table")
     unit = head.get("angle_unit", "deg")
     if unit not in ("deg", "rad"):
         raise cx.fail("[model].angle_unit", f"must be 'deg' or 'rad', not {unit!r}")
@@ -167,17 +194,19 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
         groups.append(ScaleGroup(gname, size))  # type: ignore[arg-type]
 
     segments = [Segment(root)]
-    for i, s in enumerate(data["segments"]):
+    for i, s in enumerate(cx.tables("segments", data["segments"])):
         w = f"segments[{i}]"
         cx.keys(w, s, _SEG, {"name"})
         if s["name"] == root:
             raise cx.fail(w, f"the root segment {root!r} is implicit; do not list it")
-        segments.append(Segment(s["name"], s.get("scale_group"), s.get("component"),
+        cx.string(w + ".name", s["name"])
+        segments.append(Segment(s["name"], cx.string(w + ".scale_group", s.get("scale_group"), optional=True),
+                                cx.string(w + ".component", s.get("component"), optional=True),
                                 None if "mass" not in s else cx.num(w + ".mass", s["mass"])))
 
     coords: list[Coordinate] = []
     kinds: dict[str, str] = {}
-    for i, c in enumerate(data.get("coordinates", [])):
+    for i, c in enumerate(cx.tables("coordinates", data.get("coordinates", []))):
         w = f"coordinates[{i}] ({c.get('name', '?')})"
         cx.keys(w, c, _COORD, {"name"})
         kind = c.get("kind", "rotational")
@@ -189,11 +218,26 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
             rng = (lo * f, hi * f)
         else:
             rng = (-math.pi, math.pi) if kind == "rotational" else (-10.0, 10.0)
+        cx.string(w + ".name", c["name"])
+        default = cx.num(w + ".default", c.get("default", 0.0)) * f
+        if not rng[0] - 1e-12 <= default <= rng[1] + 1e-12:
+            raise cx.fail(w, "default lies outside the range", fix="widen the range or fix the default")
+        requires = cx.string(w + ".requires", c.get("requires"), optional=True)
+        if requires is not None:
+            from ..errors import MarkerSetError
+            from ..markers import parse_expression
+
+            try:
+                parse_expression(requires)
+            except MarkerSetError as e:
+                raise cx.fail(w + ".requires", e.message, fix=e.fix) from None
         try:
-            coords.append(Coordinate(c["name"], kind, cx.num(w + ".default", c.get("default", 0.0)) * f,
-                                     (float(rng[0]), float(rng[1])), bool(c.get("clamped", True)),
-                                     bool(c.get("locked", False)), c.get("component"),
-                                     c.get("requires")))
+            coords.append(Coordinate(c["name"], kind, default,
+                                     (float(rng[0]), float(rng[1])),
+                                     cx.boolean(w + ".clamped", c.get("clamped", True)),
+                                     cx.boolean(w + ".locked", c.get("locked", False)),
+                                     cx.string(w + ".component", c.get("component"), optional=True),
+                                     requires))
         except ValueError as e:
             raise cx.fail(w, str(e)) from None
         kinds[c["name"]] = kind
@@ -236,11 +280,13 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
         return Frame.from_xyz_euler(tr, [v * ang for v in rot])
 
     joints: list[Joint] = []
-    for i, j in enumerate(data.get("joints", [])):
+    for i, j in enumerate(cx.tables("joints", data.get("joints", []))):
         w = f"joints[{i}] ({j.get('name', '?')})"
         cx.keys(w, j, _JOINT, {"name", "parent", "child"})
+        for key in ("name", "parent", "child"):
+            cx.string(f"{w}.{key}", j[key])
         steps = []
-        for k, t in enumerate(j.get("transforms", [])):
+        for k, t in enumerate(cx.tables(w + ".transforms", j.get("transforms", []))):
             wt = f"{w}.transforms[{k}]"
             cx.keys(wt, t, _TRANSFORM, {"type", "axis"})
             kind = t["type"]
@@ -264,7 +310,7 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
                       else Linear(y_unit / x_unit, 0.0))
                 if isinstance(fn, Constant):
                     raise cx.fail(wt, "a constant function needs no coordinate; use 'value'")
-            fb = tuple(t.get("fallbacks", ()))
+            fb = cx.strings(wt + ".fallbacks", t.get("fallbacks", []))
             for name in fb:
                 if name not in kinds:
                     raise cx.fail(wt, f"unknown fallback coordinate {name!r}")
@@ -276,12 +322,15 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
                             frame(w + ".child_frame", j.get("child_frame"))))
 
     markers = []
-    for i, m in enumerate(data.get("markers", [])):
+    for i, m in enumerate(cx.tables("markers", data.get("markers", []))):
         w = f"markers[{i}] ({m.get('name', '?')})"
         cx.keys(w, m, _MARKER, {"name", "segment"})
-        markers.append(Marker(m["name"], m["segment"], cx.vec(w + ".offset", m.get("offset", [0, 0, 0])),
-                              cx.num(w + ".weight", m.get("weight", 1.0)), bool(m.get("fixed", False)),
-                              m.get("keyword"), m.get("component")))  # type: ignore[arg-type]
+        markers.append(Marker(cx.string(w + ".name", m["name"]), cx.string(w + ".segment", m["segment"]),
+                              cx.vec(w + ".offset", m.get("offset", [0, 0, 0])),
+                              cx.num(w + ".weight", m.get("weight", 1.0)),
+                              cx.boolean(w + ".fixed", m.get("fixed", False)),
+                              cx.string(w + ".keyword", m.get("keyword"), optional=True),
+                              cx.string(w + ".component", m.get("component"), optional=True)))  # type: ignore[arg-type]
 
     from .validate import order_joints
 
