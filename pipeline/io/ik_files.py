@@ -1,0 +1,81 @@
+"""Write IK results: joint angles (.mot/.sto/SIMM .mot) and per-frame/per-marker reports.
+
+File stems are built from subject and trial names, sanitised for every file
+system, and made unique within one output folder (``_2``, ``_3`` ... on
+collision), so results of many subjects and trials never overwrite each other.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ..errors import ConfigError
+from .mot import Motion, write_mot, write_simm_mot, write_sto
+
+__all__ = ["safe_stem", "unique_stems", "write_ik_outputs", "FORMATS"]
+
+FORMATS = {"mot": (".mot", write_mot), "sto": (".sto", write_sto),
+           "simm": ("_simm.mot", write_simm_mot)}
+
+_BAD = re.compile(r"[^A-Za-z0-9._+-]+")
+
+
+def safe_stem(text: str) -> str:
+    """File-name-safe version of ``text`` (runs of other characters -> ``_``)."""
+    s = _BAD.sub("_", text.strip()).strip("._")
+    return s or "unnamed"
+
+
+def unique_stems(pairs: Iterable[tuple[str | None, str]], taken: Iterable[str] = ()) -> list[str]:
+    """``subject__trial`` stems (or ``trial`` when subject is None), unique case-insensitively."""
+    used = {t.lower() for t in taken}
+    out = []
+    for subject, trial in pairs:
+        base = safe_stem(trial) if subject is None else f"{safe_stem(subject)}__{safe_stem(trial)}"
+        stem, k = base, 1
+        while stem.lower() in used:
+            k += 1
+            stem = f"{base}_{k}"
+        used.add(stem.lower())
+        out.append(stem)
+    return out
+
+
+def write_ik_outputs(result, model, out_dir: str | Path, stems: Sequence[str], *,
+                     formats: Sequence[str] = ("mot",), reports: bool = True) -> list[Path]:
+    """Write one set of files per subject row of ``result`` (an :class:`~pipeline.ik.IKResult`).
+
+    ``stems[s]`` names row s.  Formats: ``mot`` (OpenSim legacy, degrees), ``sto``
+    (OpenSim v3), ``simm`` (SIMM motion layout).  With ``reports``, also
+    ``<stem>_ik_frames.csv`` (time, per-frame marker RMS/max in mm, iterations,
+    status, unobservable coordinates) and ``<stem>_marker_errors.csv`` (mm).
+    Frames that could not be solved are written as NaN (never dropped silently).
+    """
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ConfigError(f"unknown output format(s) {bad}", fix=f"choose from {sorted(FORMATS)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for s, stem in enumerate(stems):
+        n = int(result.frames[s])
+        t = result.time[s, :n].double().cpu().numpy()
+        q = result.coordinates[s, :n].double().cpu().numpy()
+        motion = Motion.from_coordinates(model, t, q, name=stem)
+        for f in formats:
+            suffix, writer = FORMATS[f]
+            written.append(writer(motion, out / f"{stem}{suffix}"))
+        if reports:
+            p = out / f"{stem}_ik_frames.csv"
+            result.to_frame(s).to_csv(p, index=False, float_format="%.6g")
+            written.append(p)
+            p = out / f"{stem}_marker_errors.csv"
+            df = result.marker_frame(s)
+            df.insert(0, "time", t)
+            df.to_csv(p, index=False, float_format="%.4f")
+            written.append(p)
+    return written
