@@ -140,7 +140,7 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
                           fix="align the trial's markers to model.markers first")
     if mask is None:
         mask = torch.isfinite(targets).all(-1)
-    targets = torch.where(mask.unsqueeze(-1), targets, torch.zeros((), dtype=targets.dtype)).to(dt)
+    mask = torch.as_tensor(mask, dtype=torch.bool)
     C = cm.n_coords
     Nseg = cm.n_segments
     scale = _per_subject(scale, S, (Nseg, 3), dt, "scale")
@@ -167,9 +167,16 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
     st = ik_structure(cm)
     lm = options.lm()
     B = S * F
-    y_all = targets.reshape(B, M, 3)
-    w_all = (weights.unsqueeze(1) * mask.to(dt)).reshape(B, M) * real.reshape(B, 1).to(dt)
+    # views only: chunks are gathered, zero-filled and weighted one at a time (bounded memory)
+    y_flat = targets.reshape(B, M, 3)
+    m_flat = mask.reshape(B, M)
     subj = torch.arange(S).repeat_interleave(F)
+
+    def chunk_targets(idx):
+        mk = m_flat[idx]
+        y = torch.where(mk.unsqueeze(-1), y_flat[idx].to(dt), torch.zeros((), dtype=dt))
+        return y, weights[subj[idx]] * mk.to(dt)
+
     q_all = torch.full((B, C), float("nan"), dtype=dt)
     cost = torch.full((B,), float("nan"), dtype=dt)
     iters = torch.zeros(B, dtype=torch.int32)
@@ -180,7 +187,7 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
 
     def run(idx, q_start=None):
         sb = subj[idx]
-        y, w = y_all[idx], w_all[idx]
+        y, w = chunk_targets(idx)
         sc = None if scale is None else scale[sb]
         of = None if offsets is None else offsets[sb]
         dr = None if drivers_s is None else drivers_s[sb]
@@ -230,8 +237,9 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
             sb = subj[idx]
             x = fk(cm, q_all[idx], None if scale is None else scale[sb],
                    None if offsets is None else offsets[sb], segments=False).markers
-            d = (x - y_all[idx]).norm(dim=-1)
-            resid[idx] = torch.where(w_all[idx] > 0, d, torch.full_like(d, float("nan")))
+            y, w = chunk_targets(idx)
+            d = (x - y).norm(dim=-1)
+            resid[idx] = torch.where(w > 0, d, torch.full_like(d, float("nan")))
     obs = torch.isfinite(resid)
     nobs = obs.sum(-1)
     r0 = torch.where(obs, resid, torch.zeros_like(resid))
