@@ -47,7 +47,7 @@ class C3DLayout:
     what ezc3d will read; ``data_offset`` is the byte where frames start;
     ``float_storage`` follows POINT:SCALE (as ezc3d does), ``header_float`` the
     header's scale word; ``parameters`` maps ``(GROUP, NAME)`` to ``(type,
-    dims, values, byte offset of the values)``.
+    dims, raw value bytes, byte offset of the values)``.
     """
 
     processor: str
@@ -119,7 +119,7 @@ def _floats(raw: bytes, dec: bool) -> np.ndarray:
 
 
 def _parse_parameters(buf: bytes, pos: int, limit: int, dec: bool, path: Path):
-    """Walk the group/parameter records: ``({(GROUP, NAME): (type, dims, values, offset)},
+    """Walk the group/parameter records: ``({(GROUP, NAME): (type, dims, bytes, offset)},
     group names)``.
 
     Every length byte is checked against ``limit`` (the data start) before use,
@@ -186,13 +186,15 @@ def _parse_parameters(buf: bytes, pos: int, limit: int, dec: bool, path: Path):
     for gid, name, ptype, dims, data, at in raw:
         gname = groups.get(gid, "")
         if first_id.get(gname, gid) == gid:
-            out[(gname, name)] = (ptype, dims, _values(ptype, data, dec), at)
+            out[(gname, name)] = (ptype, dims, data, at)
     return out, frozenset(groups.values())
 
 
-def _values(ptype: int, data: bytes, dec: bool):
+def _values(entry, dec: bool) -> np.ndarray:
+    """Numeric values of a parsed parameter as float64 (empty for CHAR)."""
+    ptype, _dims, data, _at = entry
     if ptype == -1:
-        return data
+        return np.zeros(0)
     if ptype == 1:
         return np.frombuffer(data, dtype="i1").astype(np.float64)
     if ptype == 2:
@@ -207,14 +209,15 @@ def _layout(params, groups, w, h_scale, h_rate, size, data_offset, dec, path) ->
         p = params.get((group, name))
         if p is None:
             return default
-        ptype, _dims, values, _at = p
-        if ptype == -1 or len(values) == 0 or not np.isfinite(values[0]):
+        values = _values(p, dec)
+        if p[0] == -1 or len(values) == 0 or not np.isfinite(values[0]):
             raise UnreadableTrialError(f"C3D parameter {group}:{name} is empty, text or not a "
                                        "finite number", path=path, fix=_FIX)
         return float(values[0])
 
     def count(group: str, base: str) -> int:
-        return sum(len(params[k][2]) for k in _continuations(params, group, base))
+        return sum(len(params[k][2]) // abs(params[k][0]) for k in
+                   _continuations(params, group, base))
 
     points = int(num("POINT", "USED", 0))
     frames_param = int(num("POINT", "FRAMES", 0))
@@ -252,8 +255,8 @@ def _layout(params, groups, w, h_scale, h_rate, size, data_offset, dec, path) ->
                                    f"POINT:FRAMES {frames_param})", path=path, fix=_FIX)
     # ezc3d 1.7 picks float/int per point from POINT:SCALE(2,3...) (the first entry
     # for points beyond the list) but for analogs from the header's scale word
-    scales = np.concatenate([params[k][2] for k in _continuations(params, "POINT", "SCALE")]
-                            or [np.array([-1.0])])
+    scales = np.concatenate([_values(params[k], dec) for k in
+                             _continuations(params, "POINT", "SCALE")] or [np.array([-1.0])])
     point_float = np.where(np.arange(points) < scales.size,
                            scales[np.minimum(np.arange(points), scales.size - 1)],
                            scales[0]) < 0

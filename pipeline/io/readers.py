@@ -79,6 +79,7 @@ _DESCRIPTION = {
     "xml": "an XML document (an OpenSim .osim model or setup file?)",
     "jnt": "a SIMM joint file (.jnt), not marker trajectories",
     "zip": "a ZIP/gzip archive (unpack it first)",
+    "utf16": "UTF-16 text (save it as UTF-8 or ASCII)",
     "text": "text that is not a TRC file (no 'PathFileType' first line)",
     "binary": "unrecognised binary data",
 }
@@ -88,7 +89,7 @@ def sniff(head: bytes) -> str:
     """Name the format of a file from its first bytes.
 
     Returns ``"trc"``, ``"trb"``, ``"c3d"`` or a non-trial kind (``"mot"``,
-    ``"xml"``, ``"jnt"``, ``"zip"``, ``"text"``, ``"binary"``).
+    ``"xml"``, ``"jnt"``, ``"zip"``, ``"utf16"``, ``"text"``, ``"binary"``).
     """
     if head.startswith(_TRB_MAGIC):
         return "trb"
@@ -99,6 +100,8 @@ def sniff(head: bytes) -> str:
         return "c3d"
     if head[:2] in (b"PK", b"\x1f\x8b"):
         return "zip"
+    if head[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        return "utf16"
     if b"\x00" in head:
         return "binary"
     text = head.decode("latin-1").lstrip("\ufeff\xef\xbb\xbf \t\r\n")

@@ -107,13 +107,15 @@ def read_trb(path: str | Path, *, vocabulary=None) -> Trial:
     if not present.all():
         warnings.append(f"{int((~present).sum())} frame number(s) have no frame block; "
                         "all markers missing there")
-    if np.unique(frame_no).size != frame_no.size:
+    # frames ascend and records ascend by marker within a frame in real files, so
+    # duplicates are checked by sorting only when that order is broken
+    if not np.all(np.diff(frame_no) > 0) and np.unique(frame_no).size != frame_no.size:
         warnings.append("some frame numbers occur in more than one block; the last one wins")
 
     f_idx = rec_frame - 1
     m_idx = column[records["index"]]
     pair = f_idx * m + m_idx
-    if np.unique(pair).size != pair.size:
+    if not np.all(np.diff(pair) > 0) and np.unique(pair).size != pair.size:
         warnings.append("a marker has more than one record in a frame; the last one wins")
     with np.errstate(invalid="ignore"):  # signalling NaNs in corrupt files
         xyz = records["xyz"].astype(np.float64)

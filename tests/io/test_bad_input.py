@@ -130,6 +130,14 @@ def test_unknown_units(tmp_path, shared_data):
     _check(e.value, p, "'yd'")
 
 
+def test_utf16_trc(tmp_path, shared_data):
+    p = tmp_path / "u16.trc"
+    p.write_bytes((shared_data / "trc_quirks/exampleFormat.trc").read_text().encode("utf-16"))
+    with pytest.raises(UnreadableTrialError) as e:
+        read_trial(p)
+    _check(e.value, p, "UTF-16")
+
+
 def test_trc_without_pathfiletype(tmp_path):
     p = tmp_path / "x.trc"
     p.write_text("Frame#\tTime\tA\n1\t0\t1\t2\t3\n")

@@ -143,3 +143,15 @@ def test_trb_says_it_assumed_millimetres(trials):
     for rel, t in trials.items():
         if t.format == "trb":
             assert any("millimetres assumed" in w for w in t.warnings)
+
+
+def test_keywords_come_from_the_given_vocabulary(shared_data):
+    class Stub:
+        def keywords_for(self, names):
+            return tuple("KW_" + n if n.startswith("R.") else None for n in names)
+
+    for rel in ("btk/Anto.trc", "btk/Anto.trb"):
+        t = read_trial(shared_data / rel, vocabulary=Stub())
+        assert t.keywords[0] == "KW_R.Poignee" and t.keywords[2] is None
+    c = read_trial(shared_data / "btk/PiG_Calibration-FlatFoot-Full.c3d", vocabulary=Stub())
+    assert c.keywords == (None,) * 35

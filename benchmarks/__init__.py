@@ -1,0 +1,1 @@
+"""Benchmarks (``make bench``); speed claims come only from here."""
