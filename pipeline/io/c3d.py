@@ -368,6 +368,10 @@ def read_c3d(path: str | Path, *, vocabulary=None, subject: str | None = None) -
     xyz[invalid] = np.nan
 
     keep, names, main = _select(labels, subjects, marker, subject, path, warnings)
+    if not names:
+        raise UnreadableTrialError("C3D file has no marker points (only model outputs"
+                                   + (f" for subject {subject!r})" if subject else ")"),
+                                   path=path, fix="pass the C3D with the marker trajectories")
     units = (_strings(prm, "POINT", "UNITS") or [""])[0].strip()
     if not units:
         units = infer_unit_from_magnitude(xyz[:, keep])

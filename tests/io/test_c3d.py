@@ -346,3 +346,14 @@ def test_ezc3d_errors_become_ours(tmp_path):
         read_c3d(p)
     assert "ezc3d cannot read it: USED parameter is not an INT" in str(e.value)
     assert str(p) in str(e.value)
+
+
+def test_only_model_outputs_is_not_a_trial(tmp_path):
+    extra = [("POINT", "ANGLES", -1, (1, 3), b"ABC")]
+    with pytest.raises(UnreadableTrialError, match="no marker points"):
+        read_c3d(_write(tmp_path, build_c3d(XYZ, LABELS, extra=extra)))
+    t = read_c3d(_write(tmp_path, build_c3d(XYZ, LABELS, extra=[
+        ("POINT", "ANGLES", -1, (1, 2), b"AB")]), "two.c3d"))
+    assert t.names == ("C",) and t.metadata["derived_point_types"] == {"A": "angle",
+                                                                       "B": "angle"}
+    np.testing.assert_array_equal(t.metadata["derived_points"]["A"], XYZ[:, 0])  # raw
