@@ -542,7 +542,8 @@ def _first_frame(prm, layout: C3DLayout, warnings: list[str]) -> int:
     """Header word 4, unless TRIAL:ACTUAL_START_FIELD (two u16, low first) says otherwise."""
     first = layout.first_frame
     try:
-        lo, hi = (int(v) & 0xFFFF for v in np.ravel(prm["TRIAL"]["ACTUAL_START_FIELD"]["value"])[:2])
+        field = np.ravel(prm["TRIAL"]["ACTUAL_START_FIELD"]["value"])[:2]
+        lo, hi = (int(v) & 0xFFFF for v in field)
     except (KeyError, ValueError, TypeError):
         return first
     actual = lo + (hi << 16)

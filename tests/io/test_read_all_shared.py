@@ -49,8 +49,8 @@ FACTS = {
                                                        "LTH3", None),
     "trc_quirks/dataWithEformat.trc": ("trc", 14, 5, 119.88012, "m", 1, 0, "RFAsuperior",
                                        (0, "RFAsuperior", (-2.73e-01, 7.46e-02, -1.57e+00))),
-    "trc_quirks/dataWithNaNsOfDifferentCases.trc": ("trc", 14, 5, 250.0, "mm", 1, 5, "toe",
-                                                    (0, "toe", (175.798014, -333.753526, 33.121135))),
+    "trc_quirks/dataWithNaNsOfDifferentCases.trc": (
+        "trc", 14, 5, 250.0, "mm", 1, 5, "toe", (0, "toe", (175.798014, -333.753526, 33.121135))),
     "trc_quirks/dataWithNaNsWithSpaces.trc": ("trc", 42, 427, 100.0, "mm", 1, 66 // 3, "LASI",
                                               (1, "RASI", (1006.513977, 1014.924316, -195.748917))),
     "trc_quirks/exampleFormat.trc": ("trc", 3, 5, 100.0, "m", 1, 2, "marker1",
