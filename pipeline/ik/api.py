@@ -39,10 +39,12 @@ class IKOptions:
     """Settings of the ``[ik]`` config section (all optional).
 
     dtype: "float64" (default) or "float32"; tolerances default per dtype
-    (float64: xtol 1e-6 rad, ftol 1e-10; float32: xtol 1e-4, ftol 1e-6).
+    (float64: xtol 1e-5 rad, ftol 1e-8; float32: xtol 1e-4, ftol 1e-6).
     warm_start: also solve every frame from the previous frame's solution and
     keep the better one; frames whose two solutions differ by more than
-    ``disagreement_deg`` are flagged.  chunk: frames per solver batch (memory bound).
+    ``disagreement_deg`` are flagged.  chunk: frames per solver batch, further capped so
+    that one batch's working set (dense C x C and step x step blocks) stays within
+    ``memory_mb``.
     """
 
     dtype: str = "float64"
@@ -51,6 +53,7 @@ class IKOptions:
     ftol: float | None = None
     lambda0: float = 1e-3
     chunk: int = 10_000
+    memory_mb: int = 768
     warm_start: bool = False
     disagreement_deg: float = 5.0
     min_markers: int = 3
@@ -60,7 +63,7 @@ class IKOptions:
     def __post_init__(self) -> None:
         if self.dtype not in _DTYPES:
             raise ConfigError(f"[ik] dtype must be one of {sorted(_DTYPES)}, not {self.dtype!r}")
-        for name in ("max_iterations", "chunk", "min_markers"):
+        for name in ("max_iterations", "chunk", "min_markers", "memory_mb"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ConfigError(f"[ik] {name} must be a positive integer")
         for name in ("xtol", "ftol"):
@@ -87,8 +90,8 @@ class IKOptions:
     def lm(self) -> LMOptions:
         f32 = self.dtype == "float32"
         return LMOptions(max_iterations=self.max_iterations,
-                         xtol=self.xtol or (1e-4 if f32 else 1e-6),
-                         ftol=self.ftol or (1e-6 if f32 else 1e-10),
+                         xtol=self.xtol or (1e-4 if f32 else 1e-5),
+                         ftol=self.ftol or (1e-6 if f32 else 1e-8),
                          gtol=1e-8 if f32 else 1e-12,
                          lambda0=self.lambda0, observability=self.observability,
                          min_markers=self.min_markers)
@@ -166,6 +169,10 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
 
     st = ik_structure(cm)
     lm = options.lm()
+    # working set per frame: ~8 (C, C) matrices, ~4 (K, K) step blocks, screws and markers
+    K = int(cm.step_coord.numel())
+    per_frame = torch.finfo(dt).bits // 8 * (8 * C * C + 4 * K * K + 60 * K + 40 * M + 60 * cm.n_segments)
+    chunk = max(64, min(options.chunk, int(options.memory_mb * 2**20 // per_frame)))
     B = S * F
     # views only: chunks are gathered, zero-filled and weighted one at a time (bounded memory)
     y_flat = targets.reshape(B, M, 3)
@@ -199,8 +206,8 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
         return out
 
     done = 0
-    for a in range(0, idx_real.numel(), options.chunk):
-        idx = idx_real[a:a + options.chunk]
+    for a in range(0, idx_real.numel(), chunk):
+        idx = idx_real[a:a + chunk]
         out = run(idx)
         q_all[idx], cost[idx], iters[idx], status[idx] = out.q, out.cost, out.iterations, out.status
         # a coordinate pinned by a task is determined even without markers
@@ -211,9 +218,9 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
     if options.warm_start:
         # previous frame of the same subject (frame 0 keeps its own start)
         prev = torch.where(idx_real % F > 0, idx_real - 1, idx_real)
-        for a in range(0, idx_real.numel(), options.chunk):
-            idx = idx_real[a:a + options.chunk]
-            qs = q_all[prev[a:a + options.chunk]]
+        for a in range(0, idx_real.numel(), chunk):
+            idx = idx_real[a:a + chunk]
+            qs = q_all[prev[a:a + chunk]]
             ok = torch.isfinite(qs).all(-1)
             if not bool(ok.any()):
                 continue
@@ -232,8 +239,8 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
     resid = torch.full((B, M), float("nan"), dtype=dt)
     if bool(ok.any()):
         oi = torch.nonzero(ok).flatten()
-        for a in range(0, oi.numel(), options.chunk):
-            idx = oi[a:a + options.chunk]
+        for a in range(0, oi.numel(), chunk):
+            idx = oi[a:a + chunk]
             sb = subj[idx]
             x = fk(cm, q_all[idx], None if scale is None else scale[sb],
                    None if offsets is None else offsets[sb], segments=False).markers
