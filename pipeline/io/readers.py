@@ -30,11 +30,13 @@ _TRB_MAGIC = b"\x00\x00\x00\x00\xff\xff\xff\xff"
 _SNIFF_BYTES = 4096
 
 
-def read_trial(path: str | Path, *, vocabulary=None) -> Trial:
+def read_trial(path: str | Path, *, vocabulary=None, subject: str | None = None) -> Trial:
     """Read one marker trial; positions ``(F, M, 3)`` in metres, NaN where missing.
 
     ``vocabulary`` (default :func:`pipeline.markers.default_vocabulary`) maps
-    marker names to canonical keywords (``Trial.keywords``).  Raises
+    marker names to canonical keywords (``Trial.keywords``).  ``subject`` selects
+    one subject of a multi-subject C3D (Vicon label prefixes); for TRC/TRB it must
+    match the file's subject if the file names one.  Raises
     :class:`UnreadableTrialError` for a missing, empty, truncated, corrupt or
     mislabelled file and :class:`MarkerSetError` for duplicate marker names.
     """
@@ -61,14 +63,19 @@ def read_trial(path: str | Path, *, vocabulary=None) -> Trial:
     if want == "trc":
         from .trc import read_trc
 
-        return read_trc(p, vocabulary=vocabulary)
-    if want == "trb":
+        trial = read_trc(p, vocabulary=vocabulary)
+    elif want == "trb":
         from .trb import read_trb
 
-        return read_trb(p, vocabulary=vocabulary)
-    from .c3d import read_c3d
+        trial = read_trb(p, vocabulary=vocabulary)
+    else:
+        from .c3d import read_c3d
 
-    return read_c3d(p, vocabulary=vocabulary)
+        return read_c3d(p, vocabulary=vocabulary, subject=subject)
+    if subject is not None and trial.subject not in (None, subject):
+        raise UnreadableTrialError(f"file belongs to subject {trial.subject!r}, not {subject!r}",
+                                   path=p, fix="check session.toml's subject or the file")
+    return trial
 
 
 _DESCRIPTION = {

@@ -155,3 +155,12 @@ def test_keywords_come_from_the_given_vocabulary(shared_data):
         assert t.keywords[0] == "KW_R.Poignee" and t.keywords[2] is None
     c = read_trial(shared_data / "btk/PiG_Calibration-FlatFoot-Full.c3d", vocabulary=Stub())
     assert c.keywords == (None,) * 35
+
+
+def test_read_trial_selects_one_subject_of_a_multi_subject_c3d(shared_data):
+    from pipeline import read_trial
+
+    both = read_trial(shared_data / "c3d_vendors/Vicon.c3d")
+    boite = read_trial(shared_data / "c3d_vendors/Vicon.c3d", subject="boite")
+    assert both.subject == "Daphnee" and boite.subject == "boite"
+    assert boite.n_markers == 8 and not any(":" in n for n in boite.names)
