@@ -11,7 +11,7 @@ MusculoGraphics' ``{expr}`` arithmetic) before reading it (notes/SIMM_JNT.md
   trailing comments; ``#pragma``/``#ident``/``#sccs``/``#line`` are accepted and
   ignored; ``#error`` raises; ``#include`` and function-like macros are refused;
   unknown directives pass through as text (SIMM's reader skips ``#`` lines);
-* ``#if`` expressions in C integer arithmetic (``defined X``, ``defined(X)``,
+* ``#if`` expressions in C integer arithmetic (:mod:`.jnt_expr`; ``defined X``, ``defined(X)``,
   ``! ~ - +``, ``* / %``, ``+ -``, ``<< >>``, relations, ``== !=``, ``& ^ |``,
   ``&& ||``, ``?:``); identifiers left after macro expansion are 0;
 * macro expansion in ordinary text, keeping every other character (tabs end
@@ -36,6 +36,11 @@ from pathlib import Path
 from typing import Mapping
 
 from ..errors import ModelError
+# the evaluator's names stay importable from here (re-exported)
+from .jnt_expr import (_F_TOKEN, _FLOAT_OPS, _FLOAT_UNARY, _IF_TOKEN, _INT_OPS,  # noqa: F401
+                       _INT_UNARY, _c_int, _div, _evaluate, _shift,
+                       evaluate_braces, evaluate_if)
+from .jnt_expr import ExprError as _ExprError
 
 __all__ = ["Preprocessed", "TokenCursor", "preprocess", "preprocess_file"]
 
@@ -44,11 +49,6 @@ _DIRECTIVE = re.compile(r"#[ \t\f\v]*([A-Za-z_]\w*)?(.*)\Z", re.S)
 _NAME = re.compile(r"[A-Za-z_]\w*\Z")
 _WORD = re.compile(r"\.?\d(?:[eE][+-]|[\w.])*|[A-Za-z_]\w*")
 _DEFINED = re.compile(r"\bdefined\b\s*(?:\(\s*([A-Za-z_]\w*)\s*\)|([A-Za-z_]\w*))?")
-_IF_TOKEN = re.compile(
-    r"\s*(?:(?P<float>(?:\d+\.\d*|\.\d+|\d+[eE])[\w.+-]*)|(?P<int>\d\w*)|(?P<id>[A-Za-z_]\w*)"
-    r"|(?P<op>\|\||&&|==|!=|<=|>=|<<|>>|[-+*/%()<>!~^&|?:])|(?P<bad>\S))")
-_F_TOKEN = re.compile(r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)|(?P<op>[-+*/()])"
-                      r"|(?P<bad>\S))")
 _INNER_BRACE = re.compile(r"\{([^{}]*)\}")
 _CONDITIONALS = {"if", "ifdef", "ifndef", "elif", "else", "endif"}
 _IGNORED = {"pragma", "ident", "sccs", "line"}
@@ -379,14 +379,7 @@ class _Run:
             if not m.group()[0].isdigit() and m.group()[0] != ".":
                 self.symbols.setdefault(m.group(), self.macros.get(m.group()))
         try:
-            toks: list[object] = []
-            for m in _IF_TOKEN.finditer(self.expand(expr)):
-                tok = m.group(m.lastgroup)  # type: ignore[arg-type]
-                if m.lastgroup in ("float", "bad"):
-                    raise _ExprError(f"unexpected {tok!r}")
-                toks.append(_c_int(tok) if m.lastgroup == "int"
-                            else 0 if m.lastgroup == "id" else tok)  # undefined names are 0
-            return _evaluate(toks, _INT_OPS, _INT_UNARY, ternary=True)
+            return evaluate_if(self.expand(expr))
         except _ExprError as e:
             raise self.error(f"bad #if expression {expr.strip()!r}: {e}",
                              "use integers, macro names, defined(NAME) and C operators") from None
@@ -394,105 +387,11 @@ class _Run:
     def eval_float(self, expr: str) -> float:
         """``{expr}``: floating-point ``+ - * /`` with unary signs and parentheses."""
         try:
-            toks: list[object] = []
-            for m in _F_TOKEN.finditer(expr):
-                if m.lastgroup == "bad":
-                    raise _ExprError(f"unexpected {m.group('bad')!r}")
-                toks.append(float(m.group("num")) if m.lastgroup == "num" else m.group("op"))
-            return _evaluate(toks, _FLOAT_OPS, _FLOAT_UNARY, ternary=False)
+            return evaluate_braces(expr)
         except _ExprError as e:
             raise self.error(f"bad {{}} expression {{{expr.strip()}}}: {e}",
                              "only numbers, + - * / and ( ) are allowed, and every name "
                              "must be a defined macro") from None
-
-
-class _ExprError(Exception):
-    """Internal: why an expression is bad (turned into a ModelError with the line)."""
-
-
-def _c_int(tok: str) -> int:
-    digits = tok.rstrip("uUlL")
-    base = 16 if digits[:2] in ("0x", "0X") else 8 if len(digits) > 1 and digits[0] == "0" else 10
-    try:
-        return int(digits[2:] if base == 16 else digits, base)
-    except ValueError:
-        raise _ExprError(f"bad integer {tok!r}") from None
-
-
-def _div(a, b, mod: bool = False):
-    if b == 0:
-        raise _ExprError("division by zero")
-    if isinstance(a, float) or isinstance(b, float):
-        return a / b
-    q = abs(a) // abs(b) * (1 if (a >= 0) == (b >= 0) else -1)  # C truncates toward zero
-    return a - q * b if mod else q
-
-
-def _shift(a: int, b: int, left: bool) -> int:
-    if b < 0:
-        raise _ExprError("negative shift count")
-    return a << b if left else a >> b
-
-
-_INT_OPS = {"||": (1, lambda a, b: int(bool(a or b))), "&&": (2, lambda a, b: int(bool(a and b))),
-            "|": (3, lambda a, b: a | b), "^": (4, lambda a, b: a ^ b), "&": (5, lambda a, b: a & b),
-            "==": (6, lambda a, b: int(a == b)), "!=": (6, lambda a, b: int(a != b)),
-            "<": (7, lambda a, b: int(a < b)), ">": (7, lambda a, b: int(a > b)),
-            "<=": (7, lambda a, b: int(a <= b)), ">=": (7, lambda a, b: int(a >= b)),
-            "<<": (8, lambda a, b: _shift(a, b, True)), ">>": (8, lambda a, b: _shift(a, b, False)),
-            "+": (9, lambda a, b: a + b), "-": (9, lambda a, b: a - b),
-            "*": (10, lambda a, b: a * b), "/": (10, _div), "%": (10, lambda a, b: _div(a, b, True))}
-_INT_UNARY = {"!": lambda v: int(not v), "~": lambda v: ~v, "-": lambda v: -v, "+": lambda v: v}
-_FLOAT_OPS = {k: _INT_OPS[k] for k in "+-*/"}
-_FLOAT_UNARY = {k: _INT_UNARY[k] for k in "+-"}
-
-
-def _evaluate(toks: list, binops: dict, unops: dict, ternary: bool):
-    """Precedence climbing; numbers are ints/floats, operators strings (C precedence)."""
-    pos = 0
-
-    def unary():
-        nonlocal pos
-        if pos >= len(toks):
-            raise _ExprError("expression ends early")
-        tok = toks[pos]
-        pos += 1
-        if not isinstance(tok, str):
-            return tok
-        if tok == "(":
-            val = climb(0)
-            if pos >= len(toks) or toks[pos] != ")":
-                raise _ExprError("missing ')'")
-            pos += 1
-            return val
-        if tok in unops:
-            return unops[tok](unary())
-        raise _ExprError(f"unexpected {tok!r}")
-
-    def climb(min_prec: int):
-        nonlocal pos
-        lhs = unary()
-        while pos < len(toks):
-            op = toks[pos]
-            if ternary and op == "?" and min_prec == 0:
-                pos += 1
-                a = climb(0)
-                if pos >= len(toks) or toks[pos] != ":":
-                    raise _ExprError("'?' without ':'")
-                pos += 1
-                b = climb(0)
-                lhs = a if lhs else b
-                continue
-            if op not in binops or binops[op][0] <= min_prec:
-                break
-            pos += 1
-            lhs = binops[op][1](lhs, climb(binops[op][0]))
-        return lhs
-
-    val = climb(0)
-    if pos != len(toks):
-        raise _ExprError(f"unexpected {toks[pos]!r}")
-    return val
 
 
 def _glues(a: str, b: str) -> bool:
