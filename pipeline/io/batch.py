@@ -110,6 +110,7 @@ class SessionBatch:
     vocabularies: tuple[Vocabulary, ...]
     sessions: tuple["Session", ...]
     warnings: tuple[tuple[str, ...], ...]
+    lab_rotations: tuple[np.ndarray, ...] = ()  # per subject (3, 3): lab -> model-aligned frame
 
     @property
     def n_subjects(self) -> int:
@@ -222,4 +223,5 @@ def build_batch(loaded: Sequence["LoadedSession"], *, keep_unknown: bool = True,
     return SessionBatch(subjects, index, is_kw, static, motions,
                         torch.tensor([len(x.motions) for x in loaded], dtype=torch.int64),
                         tuple(x.personal for x in loaded), tuple(x.vocabulary for x in loaded),
-                        tuple(x.session for x in loaded), tuple(tuple(w) for w in warn))
+                        tuple(x.session for x in loaded), tuple(tuple(w) for w in warn),
+                        tuple(getattr(x, "lab_rotation", np.eye(3)) for x in loaded))

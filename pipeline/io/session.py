@@ -22,7 +22,9 @@ import fnmatch
 import logging
 import os
 import tomllib
-from dataclasses import dataclass
+
+import numpy as np
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -32,6 +34,7 @@ from ..markers import Vocabulary, check_unique_keywords, default_vocabulary
 from .import_variables import FILE_NAME as IMPORT_VARIABLES, find_file, read_import_variables
 from .personal import (Personal, merge_personal, personal_from_processing, personal_from_vsk,
                        read_personal)
+from .lab_frame import VERTICAL_CHOICES, detect_vertical, rotate_trial, rotation_to_y_up
 from .trial import Trial
 
 __all__ = ["Session", "LoadedSession", "discover_session", "load_session", "load_sessions",
@@ -66,6 +69,8 @@ register_section("session", {
                                choices=_PERSONAL_SOURCES, check=_unique),
     "keep_unknown_markers": Key("bool", "keep markers without a keyword in the batch"),
     "dtype": Key("str", "dtype of batch tensors", choices=("float64", "float32")),
+    "vertical": Key("str", "lab up axis: auto (from the static), none, or +x/-x/+y/-y/+z/-z; "
+                           "trials are rotated so up is the models' +Y", choices=VERTICAL_CHOICES),
 }, doc="how session folders are read")
 
 _SESSION_KEYS = {"static": str, "motions": list, "exclude": list, "subject": str,
@@ -97,6 +102,7 @@ class LoadedSession:
     motions: tuple[Trial, ...]
     personal: Personal
     warnings: tuple[str, ...] = ()
+    lab_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # lab -> model-aligned
 
 
 def _read_settings(path: Path) -> dict:
@@ -224,6 +230,8 @@ def load_session(session: Session | str | Path, config: Config | str | Path | No
     motions = tuple(_read(p, vocab) for p in s.motions)
     for t in (static,) + motions:
         warnings += [f"{t.path.name}: {w}" for w in t.warnings]
+    static, motions, R = _align_vertical(static, motions, cfg["session"].get("vertical", "auto"),
+                                         warnings)
     found: dict[str, Personal] = {}
     if s.personal is not None:
         found["personal.dat"] = read_personal(s.personal)
@@ -234,7 +242,25 @@ def load_session(session: Session | str | Path, config: Config | str | Path | No
         found["c3d"] = personal_from_processing(processing, path=static.path)
     personal = merge_personal([found[k] for k in cfg["session"]["personal_precedence"] if k in found])
     warnings += personal.warnings
-    return LoadedSession(s, vocab, static, motions, personal, tuple(warnings))
+    return LoadedSession(s, vocab, static, motions, personal, tuple(warnings), R)
+
+
+def _align_vertical(static: Trial, motions, choice: str, warnings: list[str]):
+    """Rotate every trial of the session so the lab's up axis becomes +Y (lab_frame.py)."""
+    if choice == "none":
+        return static, motions, np.eye(3)
+    if choice == "auto":
+        axis, why = detect_vertical(static)
+        if axis is None:
+            warnings.append(f"{static.path.name}: {why}; lab frame kept as is (set [session] "
+                            "vertical to be explicit)")
+            return static, motions, np.eye(3)
+    else:
+        axis, why = choice, f"vertical {choice} from the configuration"
+    R = rotation_to_y_up(axis)
+    if axis != "+y":
+        warnings.append(f"{static.path.name}: {why}; trials rotated so that up is +Y")
+    return rotate_trial(static, R), tuple(rotate_trial(t, R) for t in motions), R
 
 
 def load_sessions(paths: Iterable[str | Path | Session | LoadedSession] | str | Path, *,

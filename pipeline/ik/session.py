@@ -1,0 +1,62 @@
+"""Motion trials of a :class:`SessionBatch` solved with each subject's scaled model.
+
+Spec §2: for motion trials every marker is optional.  Each subject's frames
+use that subject's scale factors, personalised marker offsets and free
+coordinates (from :func:`pipeline.process_static`); markers on parts that were
+not loaded, and subjects whose static failed, get weight 0 (their frames come
+back unsolved with status ``too_few_markers`` rather than silently guessed).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..io.batch import SessionBatch
+from ..markers import default_vocabulary
+from .api import IKOptions, solve_ik
+from .result import IKResult
+
+__all__ = ["solve_motions", "motion_targets"]
+
+
+def motion_targets(model, batch: SessionBatch, t: int):
+    """Slot ``t`` aligned to ``model.markers``: ``targets (S, F, M, 3)``, ``mask (S, F, M)``,
+    ``frames (S,)`` (0 for subjects without a t-th trial), ``time (S, F)``."""
+    from ..static.observed import model_columns
+
+    tb = batch.motions[t]
+    cols = model_columns(model, batch.keywords, default_vocabulary())
+    have = cols >= 0
+    c = cols.clamp_min(0)
+    Y = tb.positions[:, :, c]  # (S, F, M, 3)
+    mask = tb.mask[:, :, c] & have.view(1, 1, -1)
+    frames = torch.where(tb.present, tb.n_frames, torch.zeros_like(tb.n_frames))
+    F = Y.shape[1]
+    time = (tb.first_frames.to(torch.float64).unsqueeze(1) - 1 + torch.arange(F, dtype=torch.float64)) \
+        / tb.rates.to(torch.float64).unsqueeze(1)
+    real = torch.arange(F).unsqueeze(0) < frames.unsqueeze(1)
+    time = torch.where(real, time, torch.full_like(time, float("nan")))
+    return Y, mask, frames, time
+
+
+def solve_motions(scaled, batch: SessionBatch, *, options: IKOptions = IKOptions(),
+                  progress=None) -> list[IKResult]:
+    """One :class:`IKResult` per motion slot ``t`` (rows = subjects of the batch).
+
+    ``scaled`` is the :class:`~pipeline.static.ScaledSubjects` of the same batch.
+    """
+    if tuple(scaled.subjects) != tuple(batch.subjects):
+        raise ValueError("scaled subjects and batch subjects differ (use the same batch)")
+    model = scaled.model
+    base_w = torch.tensor([m.weight for m in model.markers], dtype=torch.float64)
+    ok = scaled.ok.to(torch.bool)
+    weights = base_w.unsqueeze(0) * scaled.marker_active.to(torch.float64) * ok.unsqueeze(1).to(torch.float64)
+    out = []
+    for t in range(len(batch.motions)):
+        Y, mask, frames, time = motion_targets(model, batch, t)
+        r = solve_ik(model, Y, mask, scale=scaled.scale, offsets=scaled.offsets, weights=weights,
+                     active=scaled.free, frames=frames, time=time, subject_names=batch.subjects,
+                     options=options,
+                     progress=None if progress is None else (lambda d, n, t=t: progress(t, d, n)))
+        out.append(r)
+    return out
