@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ModelError, PipelineError
-from ..io.opensim_setup import El, XmlReader, parse_xml
+from ..io.xml_lines import El, XmlReader, parse_xml
 from .spec import (
     Constant,
     Coordinate,
