@@ -1,0 +1,104 @@
+"""``StaticOptions``: the settings of the static stage (run-config section ``[static]``).
+
+Lengths are metres, fractions are fractions (0.5 = 50 %).  Defaults live in
+``configs/default.toml``; this module declares the schema (``register_section``)
+and is listed in :data:`pipeline.config.SECTION_PROVIDERS`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from ..config import Config, Key, register_section
+from ..errors import ConfigError
+
+__all__ = ["StaticOptions", "HIP_METHODS"]
+
+HIP_METHODS = ("bell", "davis", "harrington")
+
+
+def _fraction(v) -> str | None:
+    return None if 0.0 < v <= 1.0 else "must be in (0, 1]"
+
+
+def _positive(v) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+register_section("static", {
+    "hip_method": Key("str", "hip joint centre: bell (spec 5.1), davis (Davis 1991 / Plug-in-Gait), "
+                             "harrington (Harrington 2007)", choices=HIP_METHODS),
+    "min_present_fraction": Key("float", "a marker counts as present in the static trial when it is "
+                                         "valid in at least this fraction of the usable frames",
+                                check=_fraction),
+    "marker_radius": Key("float", "marker radius in metres (Davis hip: added to the ASIS-trochanter "
+                                  "distance, as Plug-in-Gait does)", check=_non_negative),
+    "critical_offsets": Key("str", "offsets of critical markers: 'model' (scaled model offsets, "
+                                   "SIMM) or 'measured' (from the fitted static pose)",
+                            choices=("model", "measured")),
+    "on_error": Key("str", "a subject whose static cannot be processed: 'exclude' it (error kept "
+                           "on the result) or 'raise'", choices=("exclude", "raise")),
+    "max_iterations": Key("int", "Levenberg-Marquardt iterations of the static fit",
+                          check=lambda v: None if v >= 1 else "must be >= 1"),
+    "max_spread": Key("float", "warn when a joint centre moves more than this (m, RMS over the "
+                               "static frames)", check=_positive),
+    "max_fit_rms": Key("float", "warn when the static fit's marker RMS exceeds this (m)",
+                       check=_positive),
+}, doc="static trial: components, joint centres, scale factors, static fit, marker offsets")
+
+
+@dataclass(frozen=True)
+class StaticOptions:
+    """Settings of :func:`pipeline.static.process_static` (see the ``[static]`` keys)."""
+
+    hip_method: str = "bell"
+    min_present_fraction: float = 0.5
+    marker_radius: float = 0.007
+    critical_offsets: str = "model"
+    on_error: str = "exclude"
+    max_iterations: int = 100
+    max_spread: float = 0.005
+    max_fit_rms: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.hip_method not in HIP_METHODS:
+            raise ConfigError(f"[static] hip_method must be one of {list(HIP_METHODS)}, "
+                              f"not {self.hip_method!r}")
+        if self.critical_offsets not in ("model", "measured"):
+            raise ConfigError("[static] critical_offsets must be 'model' or 'measured'")
+        if self.on_error not in ("exclude", "raise"):
+            raise ConfigError("[static] on_error must be 'exclude' or 'raise'")
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
+            raise ConfigError("[static] max_iterations must be a positive integer")
+        for name in ("min_present_fraction", "marker_radius", "max_spread", "max_fit_rms"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"[static] {name} must be a finite number, not {v!r}")
+        if not 0.0 < self.min_present_fraction <= 1.0:
+            raise ConfigError("[static] min_present_fraction must be in (0, 1]")
+        if self.marker_radius < 0 or self.max_spread <= 0 or self.max_fit_rms <= 0:
+            raise ConfigError("[static] marker_radius must be >= 0, max_spread and max_fit_rms > 0")
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "StaticOptions":
+        """From a ``[static]`` table; unknown keys raise :class:`ConfigError`."""
+        known = {f.name for f in fields(StaticOptions)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"[static] unknown key(s) {sorted(unknown)}", path=source,
+                              fix=f"allowed keys: {sorted(known)}")
+        try:
+            return StaticOptions(**dict(d))
+        except ConfigError as e:
+            raise ConfigError(e.message, path=source) from None
+
+    @staticmethod
+    def from_config(config: Config) -> "StaticOptions":
+        """The ``[static]`` section of a validated run configuration."""
+        return StaticOptions.from_dict(dict(config["static"]))
