@@ -30,7 +30,6 @@ Mapping (docs/osim.md has the details and the reasons):
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -40,9 +39,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ModelError
+# the joint geometry stays importable from here (re-exported)
+from .osim_joints import (_chunks, _collinear, _complete, _frame_of, _matrix,  # noqa: F401
+                          _step_frame, euler_xyz)
 from .spec import Constant, Frame, Function, Linear, Model, PiecewiseLinear, Spline, Transform
 
 __all__ = ["write_osim", "OsimWriteResult", "euler_xyz"]
+
 
 @dataclass(frozen=True)
 class OsimWriteResult:
@@ -59,15 +62,6 @@ class OsimWriteResult:
     links: tuple[str, ...]
     renamed: dict[str, str]
     warnings: tuple[str, ...]
-
-
-def euler_xyz(rotation) -> tuple[float, float, float]:
-    """Body-fixed X-Y-Z angles ``(a, b, c)`` with ``R = Rx(a) Ry(b) Rz(c)`` (3x3 -> radians)."""
-    R = np.asarray(rotation, dtype=np.float64)
-    b = math.asin(max(-1.0, min(1.0, R[0, 2])))
-    if abs(R[0, 2]) < 1.0 - 1e-12:
-        return math.atan2(-R[1, 2], R[2, 2]), b, math.atan2(-R[0, 1], R[0, 0])
-    return math.atan2(R[2, 1], R[1, 1]), b, 0.0  # gimbal lock: fold c into a
 
 
 def _num(v: float) -> str:
@@ -98,72 +92,6 @@ def _function(parent: ET.Element, f: Function) -> None:
         _sub(el, "y", _vec(f.y))
     else:  # pragma: no cover - spec.Function is closed
         raise TypeError(f)
-
-
-def _step_frame(steps: list[Transform]) -> Frame:
-    """The rigid transform of constant steps applied in order."""
-    M = np.eye(4)
-    for t in steps:
-        a, v = np.asarray(t.unit_axis), t.function.value  # type: ignore[union-attr]
-        S = np.eye(4)
-        if t.kind == "rotation":
-            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-            S[:3, :3] = np.eye(3) + math.sin(v) * K + (1 - math.cos(v)) * K @ K
-        else:
-            S[:3, 3] = a * v
-        M = M @ S
-    return _frame_of(M)
-
-
-def _frame_of(M: np.ndarray) -> Frame:
-    return Frame(tuple(float(x) for x in M[:3, 3]),
-                 tuple(tuple(float(x) for x in row) for row in M[:3, :3]))
-
-
-def _matrix(f: Frame) -> np.ndarray:
-    M = np.eye(4)
-    M[:3, :3], M[:3, 3] = np.array(f.rotation), f.translation
-    return M
-
-
-def _collinear(a, axes) -> bool:
-    return any(np.linalg.norm(np.cross(a, b)) < 1e-5 for b in axes)
-
-
-def _chunks(steps: tuple[Transform, ...]) -> list[list[Transform]]:
-    out: list[list[Transform]] = []
-    cur: list[Transform] = []
-    for t in steps:
-        if isinstance(t.function, Constant) and t.function.value == 0.0:
-            continue  # identity
-        trans = [s.unit_axis for s in cur if s.kind == "translation"]
-        rots = [s.unit_axis for s in cur if s.kind == "rotation"]
-        if t.kind == "translation":
-            full = bool(rots) or len(trans) == 3 or _collinear(t.unit_axis, trans)
-        else:
-            full = len(rots) == 3 or _collinear(t.unit_axis, rots)
-        if full:
-            out.append(cur)
-            cur = []
-        cur.append(t)
-    if cur:
-        out.append(cur)
-    return out
-
-
-def _complete(axes: list) -> list:
-    """Extend 0-3 pairwise non-collinear unit axes to three independent ones."""
-    axes = [np.asarray(a, dtype=np.float64) for a in axes]
-    if not axes:
-        return [np.eye(3)[i] for i in range(3)]
-    if len(axes) == 1:
-        e = np.eye(3)[int(np.argmin(np.abs(axes[0])))]
-        c = np.cross(axes[0], e)
-        axes.append(c / np.linalg.norm(c))
-    if len(axes) == 2:
-        c = np.cross(axes[0], axes[1])
-        axes.append(c / np.linalg.norm(c))
-    return axes
 
 
 def _resolve_fallbacks(model: Model, active, path: Path) -> tuple[Model, list[str]]:
