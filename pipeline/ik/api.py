@@ -51,7 +51,7 @@ class IKOptions:
     max_iterations: int = 60
     xtol: float | None = None
     ftol: float | None = None
-    lambda0: float = 1e-3
+    lambda0: float = 1e-5
     chunk: int = 10_000
     memory_mb: int = 768
     warm_start: bool = False

@@ -102,8 +102,12 @@ def davenport(M: torch.Tensor, n1, n2, n3, prefer: torch.Tensor, lo=None, hi=Non
 
 
 def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.Tensor,
-                  scale=None, offsets=None, q_default: torch.Tensor | None = None):
+                  scale=None, offsets=None, q_default: torch.Tensor | None = None, *,
+                  chains: bool = True):
     """Start values ``q0 (B, C)`` and ``root_ok (B,)`` (cluster markers sufficed).
+
+    With ``chains`` the joints between marker-carrying segments are also started
+    in closed form (:mod:`init_chains`); otherwise they start at their defaults.
 
     ``y (B, M, 3)`` observed targets, ``w (B, M)`` weights (0 = missing).
     """
@@ -145,4 +149,9 @@ def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.
     sol = torch.linalg.lstsq(A, rhs.unsqueeze(-1)).solution.squeeze(-1)
     q1[:, tr_c] = sol
     out = torch.where(use.unsqueeze(-1), q1, q)
+    if chains:
+        from .init_chains import chain_guess, chain_structure
+
+        ci = chain_structure(cm, st.root_segment)
+        out = chain_guess(cm, ci, R_t, use, y, w, out, ps, st.root_segment)
     return out, ok

@@ -40,19 +40,48 @@ class LMOptions:
     gtol: float = 1e-12  # max |gradient| (normalised cost units)
     lambda0: float = 1e-3
     observability: float = 1e-9  # m^2 per rad^2 of mean squared marker motion
+    rank_tol: float = 1e-10  # normalised pivot / eigenvalue below which a direction is undetermined
     min_markers: int = 3
 
 
 @dataclass(frozen=True)
 class LMOutput:
     """Per frame: ``q (B, C)``, ``cost (B,)``, ``iterations (B,)``, ``status (B,)`` int8,
-    ``observable (B, C)`` bool (coordinate moved some observed marker)."""
+    ``observable (B, C)`` bool: at the solution the coordinate moves some observed marker
+    and is not part of a direction the markers leave undetermined (rank deficiency)."""
 
     q: torch.Tensor
     cost: torch.Tensor
     iterations: torch.Tensor
     status: torch.Tensor
     observable: torch.Tensor
+
+
+def _null_participants(H: torch.Tensor, free: torch.Tensor, tol: float) -> torch.Tensor:
+    """``(B, C)`` bool: free coordinates in the (near) null space of ``H`` -- determined only
+    jointly with others, not individually (rank deficiency).
+
+    ``H`` is diagonal-normalised over the free coordinates; a Cholesky screens for
+    pivots below ``tol`` and only flagged frames pay for an eigendecomposition.
+    """
+    B, C = free.shape
+    out = torch.zeros(B, C, dtype=torch.bool)
+    if B == 0:
+        return out
+    dt = H.dtype
+    keep = free.to(dt)
+    d = H.diagonal(dim1=1, dim2=2).clamp_min(1e-300).rsqrt() * keep
+    Hn = H * d.unsqueeze(1) * d.unsqueeze(2) + torch.diag_embed(1.0 - keep)
+    L, info = torch.linalg.cholesky_ex(Hn)
+    piv = L.diagonal(dim1=1, dim2=2) ** 2
+    bad = (info != 0) | (piv < tol).any(-1)
+    if bool(bad.any()):
+        idx = torch.nonzero(bad).flatten()
+        ev, vec = torch.linalg.eigh(Hn[idx].double())
+        small = ev < tol  # (b, C)
+        part = (vec.abs() * small.unsqueeze(1)).amax(-1) > 1e-3  # component in a null vector
+        out[idx] = part & free[idx]
+    return out
 
 
 def _bounds(cm: CompiledModel, dtype):
@@ -186,6 +215,11 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         done = conv | (lam > 1e16)
         if bool(done.any()):
             idx = alive[done]
+            # final observability: moves some observed marker, and not only jointly determined
+            Hd_ = H[done]
+            diag_m = Hd_.diagonal(dim1=1, dim2=2) - tw
+            nul = _null_participants(Hd_, Fr[done], opt.rank_tol)
+            observable[idx] = (diag_m > opt.observability) & ~nul
             q_out[idx] = q[done]
             cost_out[idx] = E[done]
             it_out[idx] = iters[done]
@@ -201,4 +235,6 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         q_out[alive] = q
         cost_out[alive] = E
         it_out[alive] = iters
+        diag_m = H.diagonal(dim1=1, dim2=2) - tw
+        observable[alive] = (diag_m > opt.observability) & ~_null_participants(H, Fr, opt.rank_tol)
     return LMOutput(q_out, cost_out, it_out, status, observable)

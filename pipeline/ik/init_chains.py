@@ -1,0 +1,194 @@
+"""Closed-form start values for the joints below the root, from segment marker clusters.
+
+Every segment whose rigid cluster holds >= 3 model markers is an *anchor*; per
+frame its world rotation comes from Kabsch on the observed cluster.  Between an
+anchor ``s`` and its nearest anchored ancestor ``a`` lies a chain of rotation
+steps driven by free coordinates.  With every free non-root coordinate at 0
+the chain is ``R_a^T R_s = D`` and the world axes of its steps (in ``a``'s
+frame) are ``b_1 .. b_n`` -- model constants.  At a pose,
+
+    R_a^T R_s D^T = R(b_1, s_1 t_1) ... R(b_n, s_n t_n)
+
+(``s`` = linear coupling slopes, 1 for plain DOFs).  One coordinate: the best
+single-axis fit ``t = atan2(b . w, tr M - b^T M b) / s`` with ``w`` the axial
+vector of ``M - M^T``; three distinct axes: Davenport angles (init.py); other
+chains: sequential single-axis fits.  Couplings through splines and joint
+translations are ignored -- this is a start value, Gauss-Newton does the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..model.compile import CompiledModel
+from ..model.kinematics import pose
+from ..model.spec import Linear
+from .init import davenport, kabsch
+
+__all__ = ["ChainInit", "chain_structure", "chain_guess"]
+
+
+@dataclass(frozen=True)
+class Chain:
+    anchor: int  # segment a
+    segment: int  # segment s
+    coords: tuple[int, ...]  # coordinates fitted, chain order
+    slopes: tuple[float, ...]
+    axes: torch.Tensor  # (n, 3) b_i in a's frame at zero angles
+    D: torch.Tensor  # (3, 3)
+
+
+@dataclass(frozen=True, eq=False)
+class ChainInit:
+    anchors: tuple[int, ...]  # segments with a cluster of >= 3 markers (root excluded)
+    anchor_markers: tuple[torch.Tensor, ...]
+    chains: tuple[Chain, ...]
+
+
+def _free_chain(cm: CompiledModel, seg: int, joint_of_child, steps_of_joint):
+    out = []
+    while seg != 0:
+        j = joint_of_child[seg]
+        out = steps_of_joint.get(j, []) + out
+        seg = int(cm.joint_parent_seg[j])
+    return out
+
+
+def chain_structure(cm: CompiledModel, root_segment: int | None) -> ChainInit:
+    """Anchors and chains of ``cm`` (cached on the compiled model)."""
+    cached = cm.__dict__.get("_chain_init")
+    if cached is not None:
+        return cached
+    model = cm.model
+    steps = [t for j in model.joints for t in j.transforms]
+    coord = cm.step_coord.tolist()
+    locked = cm.coord_locked.tolist()
+    child = cm.joint_child_seg.tolist()
+    joint_of_child = {c: j for j, c in enumerate(child)}
+    steps_of_joint: dict[int, list[int]] = {}
+    for k, j in enumerate(cm.step_joint.tolist()):
+        steps_of_joint.setdefault(j, []).append(k)
+
+    def free_key(seg):
+        return frozenset(k for k in _free_chain(cm, seg, joint_of_child, steps_of_joint)
+                         if coord[k] >= 0 and not locked[coord[k]])
+
+    marker_seg = cm.marker_seg.tolist()
+    keys = {s: free_key(s) for s in range(len(model.segments))}
+    # cluster representative = the segment closest to the root with that key
+    anchors, members = [], []
+    for s in range(1, len(model.segments)):
+        if s == root_segment or keys[s] == keys.get(root_segment):
+            continue
+        parent_key = keys[int(cm.joint_parent_seg[joint_of_child[s]])]
+        if parent_key == keys[s]:
+            continue  # rigidly attached to its parent: not a representative
+        mk = [m for m, ms in enumerate(marker_seg) if keys[ms] == keys[s]]
+        if len(mk) >= 3:
+            anchors.append(s)
+            members.append(torch.tensor(mk, dtype=torch.long))
+    # zero pose: free non-root coordinates 0, locked at default
+    q0 = cm.coord_default.clone()
+    free = ~cm.coord_locked
+    q0[free] = 0.0
+    ps = pose(cm, q0.unsqueeze(0), twists=True)
+    R0 = ps.seg_R[0]
+    anchored = set(anchors) | ({root_segment} if root_segment is not None else set())
+    chains = []
+    for s in anchors:
+        # nearest anchored ancestor and the steps in between
+        path, a = [], int(cm.joint_parent_seg[joint_of_child[s]])
+        ks = list(steps_of_joint.get(joint_of_child[s], []))
+        while a not in anchored and a != 0:
+            ks = steps_of_joint.get(joint_of_child[a], []) + ks
+            a = int(cm.joint_parent_seg[joint_of_child[a]])
+        if a == 0 or (a == root_segment and root_segment is None):
+            continue
+        cs, slopes, axes = [], [], []
+        for k in ks:
+            c = coord[k]
+            t = steps[k]
+            if c < 0 or locked[c] or t.kind != "rotation" or not isinstance(t.function, Linear):
+                continue
+            if t.function.intercept != 0.0 or t.function.slope == 0.0:
+                continue
+            b = R0[a].T @ ps.w[0, k]
+            if c in cs:  # distributed coordinate: accumulate its slope on the first axis
+                i = cs.index(c)
+                slopes[i] += t.function.slope * float(b @ axes[i])
+                continue
+            cs.append(c)
+            slopes.append(t.function.slope)
+            axes.append(b)
+        if not cs:
+            continue
+        chains.append(Chain(a, s, tuple(cs), tuple(slopes), torch.stack(axes),
+                            R0[a].T @ R0[s]))
+    out = ChainInit(tuple(anchors), tuple(members), tuple(chains))
+    object.__setattr__(cm, "_chain_init", out)
+    return out
+
+
+def _axis_fit(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Best angle of a rotation about unit ``b (3,)`` to ``M (B, 3, 3)`` (max trace)."""
+    w = torch.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
+    tr = M.diagonal(dim1=1, dim2=2).sum(-1)
+    bMb = (b @ M @ b) if M.ndim == 2 else torch.einsum("i,bij,j->b", b, M, b)
+    return torch.atan2(w @ b, tr - bMb)
+
+
+def _rot(b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    from ..model.kinematics import rotation_matrices
+
+    return rotation_matrices(b.expand(t.shape[0], 3), t)
+
+
+def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, root_ok,
+                y: torch.Tensor, w: torch.Tensor, q: torch.Tensor, ps0, root_segment: int | None
+                ) -> torch.Tensor:
+    """``q (B, C)`` with the chain coordinates filled in (a new tensor).
+
+    ``ps0``: any FK pose of these frames (with their scale/offsets) -- only the rigid
+    cluster geometry is read from it; ``y (B, M, 3)``, ``w (B, M)``: observations.
+    """
+    if not ci.chains:
+        return q
+    B, dt = y.shape[0], y.dtype
+    q = q.clone()
+    rots: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+    if root_segment is not None and root_R is not None:
+        rots[root_segment] = (root_R, root_ok)
+    for s, mk in zip(ci.anchors, ci.anchor_markers):
+        local = (ps0.seg_R[:, s].transpose(1, 2).unsqueeze(1)
+                 @ (ps0.x[:, mk] - ps0.seg_p[:, s].unsqueeze(1)).unsqueeze(-1)).squeeze(-1)
+        R, _, ok = kabsch(local, y[:, mk], w[:, mk])
+        rots[s] = (R, ok)
+    lo, hi = cm.coord_min.to(dt), cm.coord_max.to(dt)
+    for ch in ci.chains:
+        if ch.anchor not in rots:
+            continue
+        Ra, oka = rots[ch.anchor]
+        Rs, oks = rots[ch.segment]
+        ok = oka & oks
+        if not bool(ok.any()):
+            continue
+        M = Ra.transpose(1, 2) @ Rs @ ch.D.to(dt).T
+        axes = ch.axes.to(dt)
+        n = len(ch.coords)
+        distinct = n == 3 and torch.linalg.matrix_rank(axes) == 3
+        if distinct:
+            prefer = cm.coord_default.to(dt)[list(ch.coords)].expand(B, 3)
+            ang = davenport(M, axes[0].expand(B, 3), axes[1].expand(B, 3), axes[2].expand(B, 3), prefer)
+            vals = [ang[:, i] for i in range(3)]
+        else:
+            vals, rest = [], M
+            for i in range(n):
+                t = _axis_fit(rest, axes[i])
+                vals.append(t)
+                rest = _rot(axes[i], -t) @ rest
+        for c, sl, v in zip(ch.coords, ch.slopes, vals):
+            val = torch.clamp(v / sl, lo[c], hi[c])
+            q[:, c] = torch.where(ok, val, q[:, c])
+    return q
