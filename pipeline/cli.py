@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from .errors import PipelineError
@@ -25,6 +26,21 @@ COMMANDS: dict[str, str] = {
 }
 
 
+def _tune_malloc() -> None:
+    """Keep freed large blocks in the process (glibc): big tensors are allocated every
+    solver iteration, and returning them to the OS each time costs page faults
+    (notes/IK_SPEED.md: 8-20 % throughput).  Same as MALLOC_MMAP_MAX_=0 and a huge
+    MALLOC_TRIM_THRESHOLD_ in the Makefile."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return
+    libc.mallopt(-4, 0)  # M_MMAP_MAX
+    libc.mallopt(-1, 2**30)  # M_TRIM_THRESHOLD
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocap",
@@ -32,6 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-v info, -vv debug)")
+    parser.add_argument("--threads", type=int, default=int(os.environ.get("MOCAP_THREADS", "1")),
+                        help="torch intra-op threads (default 1, or $MOCAP_THREADS). More threads "
+                             "only help on an otherwise idle machine; with a busy core, small tensor "
+                             "ops slow down ~10x. Parallelise archives with `mocap run --jobs`.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, modname in COMMANDS.items():
         try:
@@ -56,6 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    if args.threads < 1:
+        parser.error("--threads must be >= 1")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    _tune_malloc()
     try:
         return int(args._run(args) or 0)
     except PipelineError as e:
