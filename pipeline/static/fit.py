@@ -1,0 +1,123 @@
+"""Static fit: the scaled model placed in each subject's averaged static markers.
+
+SIMM (spec section 2): after scaling, "a least-squares optimization fits the
+model within the cloud of static trial markers, considering only the critical
+markers".  One frame per subject -- every marker averaged over its valid static
+frames -- solved for all subjects at once with :func:`pipeline.ik.solve_ik`:
+weights = the model's marker weights for present critical markers of loaded
+components, 0 for everything else; free coordinates = the component mask.
+
+Only the part of the tree that carries weighted markers matters: the fit runs
+on the model *pruned* to the segments with a weighted marker (in any subject)
+and their ancestors, and to those markers.  The coordinates of the pruned
+branches move no weighted marker, so the full-model solver would hold them at
+their start value (the default) anyway; they get the default here.  For the
+full-body model without hand markers this halves the coordinates and cuts the
+markers from 130 to ~25, which is most of the fit's cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..ik.api import IKOptions, solve_ik
+from ..model.compile import CompiledModel, compile_model
+from ..model.spec import Model
+
+__all__ = ["FitResult", "Pruned", "prune_model", "fit_static"]
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """q ``(S, C)`` fitted static pose (default pose where not solved); solved ``(S,)``;
+    rms ``(S,)`` fit RMS over the weighted markers (m); iterations ``(S,)``; status ``(S,)``
+    (``pipeline.ik.solver.STATUS``; -1 = not attempted)."""
+
+    q: torch.Tensor
+    solved: torch.Tensor
+    rms: torch.Tensor
+    iterations: torch.Tensor
+    status: torch.Tensor
+
+
+@dataclass(frozen=True, eq=False)
+class Pruned:
+    """A sub-model and where its parts sit in the full model: ``segments (Nseg',)``,
+    ``coordinates (C',)``, ``markers (M',)`` long indices into the full model."""
+
+    model: Model
+    segments: torch.Tensor
+    coordinates: torch.Tensor
+    markers: torch.Tensor
+
+
+_PRUNED: dict[tuple[int, bytes], tuple[Model, Pruned]] = {}
+
+
+def prune_model(model: Model, keep_markers: torch.Tensor) -> Pruned:
+    """The model restricted to the markers ``keep_markers (M,)`` bool, their segments and
+    every ancestor segment (joints, coordinates and scale groups follow); cached."""
+    key = (id(model), keep_markers.numpy().tobytes())
+    hit = _PRUNED.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    seg_ix = model.segment_index
+    parent = {j.child: j.parent for j in model.joints}
+    keep_seg = {model.segments[0].name}
+    for mk, k in zip(model.markers, keep_markers.tolist()):
+        s = mk.segment if k else None
+        while s is not None and s not in keep_seg:
+            keep_seg.add(s)
+            s = parent.get(s)
+    segs = [s for s in model.segments if s.name in keep_seg]
+    joints = [j for j in model.joints if j.child in keep_seg]
+    used = {c for j in joints for t in j.transforms for c in (t.coordinate, *t.fallbacks) if c}
+    coords = [c for c in model.coordinates if c.name in used]
+    markers = [m for m, k in zip(model.markers, keep_markers.tolist()) if k]
+    groups = {s.scale_group for s in segs}
+    sub = Model(f"{model.name}_static_fit", tuple(segs), tuple(joints), tuple(coords), tuple(markers),
+                tuple(g for g in model.scale_groups if g.name in groups))
+    ci = model.coordinate_index
+    out = Pruned(sub, torch.tensor([seg_ix[s.name] for s in segs], dtype=torch.long),
+                 torch.tensor([ci[c.name] for c in coords], dtype=torch.long),
+                 torch.nonzero(keep_markers).flatten())
+    if len(_PRUNED) > 16:
+        _PRUNED.clear()
+    _PRUNED[key] = (model, out)
+    return out
+
+
+def fit_static(cm: CompiledModel, targets: torch.Tensor, observed: torch.Tensor, scale: torch.Tensor,
+               weights: torch.Tensor, free: torch.Tensor, attempt: torch.Tensor, *,
+               max_iterations: int, subjects) -> FitResult:
+    """Fit ``attempt``-ed subjects: targets ``(S, M, 3)``, observed ``(S, M)``, scale
+    ``(S, Nseg, 3)``, weights ``(S, M)``, free ``(S, C)``, attempt ``(S,)``."""
+    S, C = free.shape
+    dt = targets.dtype
+    q = cm.coord_default.to(dt).unsqueeze(0).expand(S, -1).clone()
+    rms = torch.zeros(S, dtype=dt)
+    iters = torch.zeros(S, dtype=torch.int32)
+    status = torch.full((S,), -1, dtype=torch.int8)
+    idx = torch.nonzero(attempt).flatten()
+    keep = (weights[idx] > 0).any(0) if idx.numel() else torch.zeros(0, dtype=torch.bool)
+    if idx.numel() and bool(keep.any()):
+        pr = prune_model(cm.model, keep)
+        sub = compile_model(pr.model)
+        mk, cs, sg = pr.markers, pr.coordinates, pr.segments
+        res = solve_ik(sub, targets[idx][:, mk].unsqueeze(1), observed[idx][:, mk].unsqueeze(1),
+                       scale=scale[idx][:, sg], weights=weights[idx][:, mk], active=free[idx][:, cs],
+                       subject_names=[subjects[i] for i in idx.tolist()],
+                       options=IKOptions(max_iterations=max_iterations))
+        qi = res.coordinates[:, 0].to(dt)
+        ok = torch.isfinite(qi).all(-1)
+        rows = idx[ok]
+        q[rows.unsqueeze(1), cs.unsqueeze(0)] = qi[ok]
+        rms[idx] = torch.nan_to_num(res.rms[:, 0].to(dt), nan=0.0)
+        iters[idx] = res.iterations[:, 0]
+        status[idx] = res.status[:, 0]
+    elif idx.numel():
+        status[idx] = 2  # no weighted marker at all
+    solved = (status >= 0) & (status != 2)
+    return FitResult(q, solved, rms, iters, status)

@@ -1,0 +1,231 @@
+"""``ScaledSubjects``: what the static stage returns for S subjects (tensors + tables).
+
+Subjects that could not be processed stay in the result (indices match the
+batch) with ``ok[s] = False``, their error in ``errors[s]``, scale 1, model
+offsets and the default pose; tables and writers refuse them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from ..errors import PipelineError, SolverError
+from ..model.spec import Model
+from .measures import METHODS
+from .scaling import SOURCES
+
+__all__ = ["ScaledSubjects"]
+
+
+@dataclass(frozen=True, eq=False)
+class ScaledSubjects:
+    """Static-stage output.  S subjects, Nseg segments, G scale groups, J joints, M model
+    markers, C coordinates, n_comp = len(component_names).
+
+    Attributes
+    ----------
+    subjects, paths : ``(S,)`` names and static-trial paths.
+    model : the unscaled :class:`Model` everything refers to.
+    ok : ``(S,)`` bool processed; ``errors[s]`` the :class:`PipelineError` otherwise.
+    warnings, notes : per subject tuples of strings (notes: components not loaded, by design).
+    component_names, components : ``(n_comp,)``, ``(S, n_comp)`` bool loaded parts.
+    free : ``(S, C)`` bool free coordinates for IK (``solve_ik(active=...)``).
+    static_pose : ``(S, C)`` fitted static pose (radians / metres).
+    scale : ``(S, Nseg, 3)`` per-segment factors; groups, group_scale ``(S, G, 3)``,
+        group_measured ``(S, G, 3)`` sizes in m, group_source ``(S, G)`` into
+        ``scaling.SOURCES`` ("measured", "neighbour", "default"), group_neighbour ``(G,)``.
+    joints : ``(J,)`` (joint, side); jc_lab ``(S, J, 3)`` m lab frame; jc_segment ``(S, J, 3)``
+        in the joint's parent segment (``jc_segment_names (J,)``, None when the model has no
+        such joint) at the fitted pose; jc_valid ``(S, J)``; jc_method ``(S, J)`` index into
+        ``METHODS[joint]``; jc_spread ``(S, J)`` m RMS over frames; jc_frames ``(S, J)``;
+        jc_to_model ``(S, J)`` distance to the fitted model's joint origin (m).
+    marker_names, marker_keywords, marker_segments, roles : ``(M,)``.
+    offsets : ``(S, M, 3)`` marker offsets in the scaled segment frames.
+    personalised : ``(S, M)`` offset measured from the static (else scaled model offset).
+    residuals : ``(S, M)`` observed -> model marker (scaled model offset) at the fitted pose, m;
+        observed ``(S, M)`` says where it means something (0 elsewhere).
+    marker_active : ``(S, M)`` marker on a loaded part (IK weight 0 otherwise).
+    fit_rms : ``(S,)`` static fit RMS over the critical markers (m).
+    """
+
+    subjects: tuple[str, ...]
+    paths: tuple[Path | None, ...]
+    model: Model
+    ok: torch.Tensor
+    errors: tuple[PipelineError | None, ...]
+    warnings: tuple[tuple[str, ...], ...]
+    notes: tuple[tuple[str, ...], ...]
+    component_names: tuple[str, ...]
+    components: torch.Tensor
+    free: torch.Tensor
+    static_pose: torch.Tensor
+    scale: torch.Tensor
+    groups: tuple[str, ...]
+    group_scale: torch.Tensor
+    group_measured: torch.Tensor
+    group_source: torch.Tensor
+    group_neighbour: tuple[str | None, ...]
+    joints: tuple[tuple[str, str], ...]
+    jc_lab: torch.Tensor
+    jc_segment: torch.Tensor
+    jc_segment_names: tuple[str | None, ...]
+    jc_valid: torch.Tensor
+    jc_method: torch.Tensor
+    jc_spread: torch.Tensor
+    jc_frames: torch.Tensor
+    jc_to_model: torch.Tensor
+    marker_names: tuple[str, ...]
+    marker_keywords: tuple[str | None, ...]
+    marker_segments: tuple[str, ...]
+    roles: tuple[str, ...]
+    offsets: torch.Tensor
+    personalised: torch.Tensor
+    residuals: torch.Tensor
+    observed: torch.Tensor
+    marker_active: torch.Tensor
+    fit_rms: torch.Tensor
+    options: Any = None
+
+    # ------------------------------------------------------------------ access
+    @property
+    def n_subjects(self) -> int:
+        return len(self.subjects)
+
+    def subject_index(self, subject: int | str) -> int:
+        if isinstance(subject, str):
+            try:
+                return self.subjects.index(subject)
+            except ValueError:
+                raise KeyError(f"no subject {subject!r}; subjects: {list(self.subjects)}") from None
+        return int(subject)
+
+    def _check(self, subject: int | str) -> int:
+        s = self.subject_index(subject)
+        if not bool(self.ok[s]):
+            err = self.errors[s]
+            raise SolverError(f"subject {self.subjects[s]!r} has no static result: {err}",
+                              path=self.paths[s], fix="fix the static trial (see the error) and rerun")
+        return s
+
+    def method(self, subject: int | str, joint: str, side: str) -> str | None:
+        """Method used for one joint centre (None when not computed)."""
+        s, j = self.subject_index(subject), self.joints.index((joint, side))
+        m = int(self.jc_method[s, j])
+        return METHODS[joint][m] if m >= 0 and bool(self.jc_valid[s, j]) else None
+
+    # ------------------------------------------------------------------ models
+    def scaled_model(self, subject: int | str) -> Model:
+        """The subject's scaled model (``scaled_model`` with personalised offsets); metadata
+        records the subject, its free coordinates, components and the static pose."""
+        from ..model.scaling import scaled_model
+
+        s = self._check(subject)
+        m = scaled_model(self.model, self.scale[s].numpy(), self.offsets[s].numpy(),
+                         name=f"{self.model.name}_{self.subjects[s]}")
+        meta = dict(m.metadata)
+        names = [c.name for c in self.model.coordinates]
+        meta["static_subject"] = self.subjects[s]
+        meta["static_components"] = [c for c, on in zip(self.component_names, self.components[s].tolist())
+                                     if on]
+        meta["static_free_coordinates"] = [n for n, f in zip(names, self.free[s].tolist()) if f]
+        meta["static_pose"] = {n: float(v) for n, v in zip(names, self.static_pose[s].tolist())}
+        return dataclasses.replace(m, metadata=meta)
+
+    def write_osim(self, subject: int | str, path: str | Path):
+        """OpenSim 4.0 model of the subject (``pipeline.model.osim_writer.write_osim``):
+        scale, personalised offsets, the subject's free coordinates (others locked)."""
+        from ..model.osim_writer import write_osim
+
+        s = self._check(subject)
+        return write_osim(self.model, path, scale=self.scale[s].numpy(), offsets=self.offsets[s].numpy(),
+                          active=self.free[s])
+
+    def write_toml(self, subject: int | str, path: str | Path) -> Path:
+        """The scaled model as our TOML (``write_toml_model``)."""
+        from ..model.toml_writer import write_toml_model
+
+        return write_toml_model(self.scaled_model(subject), path)
+
+    # ------------------------------------------------------------------ tables
+    def scale_factors(self, subject: int | str) -> pd.DataFrame:
+        """One row per segment: ``segment, scale_group, sx, sy, sz, source``."""
+        s = self._check(subject)
+        gi = {g: i for i, g in enumerate(self.groups)}
+        rows = []
+        for k, seg in enumerate(self.model.segments):
+            g = seg.scale_group if seg.scale_group in gi else None
+            if g is None:
+                src = "default"
+            else:
+                code = SOURCES[int(self.group_source[s, gi[g]])]
+                src = f"neighbour {self.group_neighbour[gi[g]]}" if code == "neighbour" else code
+            sx, sy, sz = self.scale[s, k].tolist()
+            rows.append({"segment": seg.name, "scale_group": g, "sx": sx, "sy": sy, "sz": sz, "source": src})
+        return pd.DataFrame(rows)
+
+    def joint_centers(self, subject: int | str) -> pd.DataFrame:
+        """One row per computed centre: ``joint, side, method, x, y, z`` (m, lab), ``spread``
+        (m RMS over frames), ``frames``, ``segment``, ``seg_x, seg_y, seg_z`` (parent segment
+        frame at the fitted pose), ``to_model`` (m to the fitted model's joint)."""
+        s = self._check(subject)
+        rows = []
+        for j, (joint, side) in enumerate(self.joints):
+            if not bool(self.jc_valid[s, j]):
+                continue
+            x, y, z = self.jc_lab[s, j].tolist()
+            sx, sy, sz = self.jc_segment[s, j].tolist()
+            has_seg = self.jc_segment_names[j] is not None
+            rows.append({"joint": joint, "side": side,
+                         "method": METHODS[joint][int(self.jc_method[s, j])],
+                         "x": x, "y": y, "z": z, "spread": float(self.jc_spread[s, j]),
+                         "frames": int(self.jc_frames[s, j]), "segment": self.jc_segment_names[j],
+                         "seg_x": sx if has_seg else np.nan, "seg_y": sy if has_seg else np.nan,
+                         "seg_z": sz if has_seg else np.nan,
+                         "to_model": float(self.jc_to_model[s, j]) if has_seg else np.nan})
+        return pd.DataFrame(rows, columns=["joint", "side", "method", "x", "y", "z", "spread", "frames",
+                                           "segment", "seg_x", "seg_y", "seg_z", "to_model"])
+
+    def markers(self, subject: int | str) -> pd.DataFrame:
+        """One row per model marker: ``keyword, name, segment, role, offset_x/y/z`` (m),
+        ``static_residual`` (m, NaN if not in the static), ``personalised``, ``present``."""
+        s = self._check(subject)
+        off = self.offsets[s].numpy()
+        res = np.where(self.observed[s].numpy(), self.residuals[s].numpy(), np.nan)
+        return pd.DataFrame({
+            "keyword": list(self.marker_keywords), "name": list(self.marker_names),
+            "segment": list(self.marker_segments), "role": list(self.roles),
+            "offset_x": off[:, 0], "offset_y": off[:, 1], "offset_z": off[:, 2],
+            "static_residual": res, "personalised": self.personalised[s].numpy(),
+            "present": self.observed[s].numpy()})
+
+    def report(self, subject: int | str) -> dict:
+        """A JSON-ready summary: components, methods, fit, warnings (or the error)."""
+        s = self.subject_index(subject)
+        out: dict[str, Any] = {"subject": self.subjects[s],
+                               "static": None if self.paths[s] is None else str(self.paths[s]),
+                               "model": self.model.name, "ok": bool(self.ok[s])}
+        if not bool(self.ok[s]):
+            out["error"] = str(self.errors[s])
+            out["warnings"] = list(self.warnings[s])
+            return out
+        out["components"] = {c: bool(v) for c, v in zip(self.component_names, self.components[s].tolist())
+                             if c in self._model_components()}
+        out["joint_centres"] = {f"{j}_{sd}": self.method(s, j, sd) for j, sd in self.joints
+                                if self.method(s, j, sd) is not None}
+        out["free_coordinates"] = int(self.free[s].sum())
+        out["fit_rms_m"] = float(self.fit_rms[s])
+        out["personalised_markers"] = [n for n, p in zip(self.marker_names, self.personalised[s].tolist()) if p]
+        out["notes"] = list(self.notes[s])
+        out["warnings"] = list(self.warnings[s])
+        return out
+
+    def _model_components(self) -> set[str]:
+        m = self.model
+        return ({x.component for x in m.segments} | {x.component for x in m.coordinates}) - {None}
