@@ -147,11 +147,20 @@ def process_static(batch: SessionBatch, model: Model | str, *, options: StaticOp
     w_model = torch.tensor([mk.weight for mk in model.markers], dtype=targets.dtype)
     weights = w_model * (crit.unsqueeze(0) & observed & comps.marker_active).to(targets.dtype)
     attempt = torch.tensor([e is None for e in errors])
-    # finger joints (coordinates with a `requires` rule) stay straight in the static fit: the
-    # static is the reference pose and the hand has only two critical markers
+    # held at the reference (default) pose in the static fit, free again for IK: the finger
+    # joints (coordinates with a `requires` rule; the hand has two critical markers) and the
+    # neck unless all three critical head markers are there (one marker cannot fix 3 DOF)
     fingers = torch.tensor([c.requires is not None for c in model.coordinates])
-    fit = fit_static(cm, targets, observed, sc.segment_scale, weights, comps.free & ~fingers, attempt,
-                     max_iterations=options.max_iterations, subjects=subjects)
+    neck = torch.tensor([c.component == "head" for c in model.coordinates])
+    neck_held = neck.unsqueeze(0) & ~comps.head_scaled.unsqueeze(1)
+    fit_free = comps.free & ~fingers & ~neck_held
+    # ... and then the head's markers must not pull the trunk
+    head_mk = torch.tensor([(mk.component or model.segment(mk.segment).component) == "head"
+                            for mk in model.markers])
+    weights = weights * ~(head_mk.unsqueeze(0) & ~comps.head_scaled.unsqueeze(1))
+    fit = fit_static(cm, targets, observed, sc.segment_scale, weights, fit_free, attempt,
+                     max_iterations=options.max_iterations, pose_prior=options.pose_prior,
+                     subjects=subjects)
     for s in torch.nonzero(attempt & ~fit.solved).flatten().tolist():
         err(s, SolverError(f"subject {subjects[s]!r}: the static fit has fewer than 3 usable critical "
                            "markers", path=paths[s], fix="check the marker names and the static trial"))

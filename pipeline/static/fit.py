@@ -14,6 +14,16 @@ branches move no weighted marker, so the full-model solver would hold them at
 their start value (the default) anyway; they get the default here.  For the
 full-body model without hand markers this halves the coordinates and cuts the
 markers from 130 to ~25, which is most of the fit's cost.
+
+A weak prior pulls every rotational coordinate below the root joint towards its
+default (the reference static pose): cost ``+ pose_prior * sum (q_j - default_j)^2``
+(``[static] pose_prior``, default 1e-5 per rad^2 -- one radian costs as much as
+3 mm of marker RMS).  Critical markers leave some rotations nearly free (a
+straight arm's axial rotation, the forearm's pronation with one wrist marker);
+without the prior they drift to their bounds and the optional markers' offsets
+are measured in a nonsensical pose.  On the real statics it also lowered the fit
+RMS (gait2392 subject01: 22.7 -> 14.7 mm; unregularised LM stopped in a worse
+minimum at the joint limits).
 """
 
 from __future__ import annotations
@@ -22,7 +32,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..ik.api import IKOptions, solve_ik
+from ..ik.api import CoordinateTask, IKOptions, solve_ik
 from ..model.compile import CompiledModel, compile_model
 from ..model.spec import Model
 
@@ -91,7 +101,7 @@ def prune_model(model: Model, keep_markers: torch.Tensor) -> Pruned:
 
 def fit_static(cm: CompiledModel, targets: torch.Tensor, observed: torch.Tensor, scale: torch.Tensor,
                weights: torch.Tensor, free: torch.Tensor, attempt: torch.Tensor, *,
-               max_iterations: int, subjects) -> FitResult:
+               max_iterations: int, pose_prior: float = 0.0, subjects=()) -> FitResult:
     """Fit ``attempt``-ed subjects: targets ``(S, M, 3)``, observed ``(S, M)``, scale
     ``(S, Nseg, 3)``, weights ``(S, M)``, free ``(S, C)``, attempt ``(S,)``."""
     S, C = free.shape
@@ -106,9 +116,13 @@ def fit_static(cm: CompiledModel, targets: torch.Tensor, observed: torch.Tensor,
         pr = prune_model(cm.model, keep)
         sub = compile_model(pr.model)
         mk, cs, sg = pr.markers, pr.coordinates, pr.segments
+        root = {t.coordinate for t in pr.model.joints[0].transforms if t.coordinate} \
+            if pr.model.joints else set()
+        tasks = tuple(CoordinateTask(c.name, pose_prior) for c in pr.model.coordinates
+                      if pose_prior > 0 and c.kind == "rotational" and c.name not in root)
         res = solve_ik(sub, targets[idx][:, mk].unsqueeze(1), observed[idx][:, mk].unsqueeze(1),
                        scale=scale[idx][:, sg], weights=weights[idx][:, mk], active=free[idx][:, cs],
-                       subject_names=[subjects[i] for i in idx.tolist()],
+                       coordinate_tasks=tasks, subject_names=[subjects[i] for i in idx.tolist()],
                        options=IKOptions(max_iterations=max_iterations))
         qi = res.coordinates[:, 0].to(dt)
         ok = torch.isfinite(qi).all(-1)

@@ -46,6 +46,8 @@ register_section("static", {
                            "on the result) or 'raise'", choices=("exclude", "raise")),
     "max_iterations": Key("int", "Levenberg-Marquardt iterations of the static fit",
                           check=lambda v: None if v >= 1 else "must be >= 1"),
+    "pose_prior": Key("float", "static fit: weight per rad^2 pulling the rotations below the root "
+                               "towards the default pose (0 = none)", check=_non_negative),
     "max_spread": Key("float", "warn when a joint centre moves more than this (m, RMS over the "
                                "static frames)", check=_positive),
     "max_fit_rms": Key("float", "warn when the static fit's marker RMS exceeds this (m)",
@@ -63,6 +65,7 @@ class StaticOptions:
     critical_offsets: str = "model"
     on_error: str = "exclude"
     max_iterations: int = 100
+    pose_prior: float = 1e-5
     max_spread: float = 0.005
     max_fit_rms: float = 0.02
 
@@ -76,14 +79,15 @@ class StaticOptions:
             raise ConfigError("[static] on_error must be 'exclude' or 'raise'")
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
             raise ConfigError("[static] max_iterations must be a positive integer")
-        for name in ("min_present_fraction", "marker_radius", "max_spread", "max_fit_rms"):
+        for name in ("min_present_fraction", "marker_radius", "pose_prior", "max_spread", "max_fit_rms"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"[static] {name} must be a finite number, not {v!r}")
         if not 0.0 < self.min_present_fraction <= 1.0:
             raise ConfigError("[static] min_present_fraction must be in (0, 1]")
-        if self.marker_radius < 0 or self.max_spread <= 0 or self.max_fit_rms <= 0:
-            raise ConfigError("[static] marker_radius must be >= 0, max_spread and max_fit_rms > 0")
+        if self.marker_radius < 0 or self.pose_prior < 0 or self.max_spread <= 0 or self.max_fit_rms <= 0:
+            raise ConfigError("[static] marker_radius and pose_prior must be >= 0, max_spread and "
+                              "max_fit_rms > 0")
 
     @staticmethod
     def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "StaticOptions":
