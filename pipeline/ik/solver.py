@@ -195,7 +195,17 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         tiny = good & (pred >= 0) & ((pred <= opt.ftol * E) | small_g
                                      | (step.abs().amax(-1) <= opt.xtol * 1e-3))
         good = good & (pred > 0)
-        Ht, gt, Et = linearise(qt, Y, Wn, Sc, Of, Tr, Dr)
+        # converged by the model's own prediction: no need to evaluate the trial point
+        ev = ~tiny
+        if bool(ev.all()):
+            Ht, gt, Et = linearise(qt, Y, Wn, Sc, Of, Tr, Dr)
+        else:
+            Ht, gt = torch.empty_like(H), torch.empty_like(g)
+            Et = torch.full_like(E, float("inf"))
+            if bool(ev.any()):
+                e = torch.nonzero(ev).flatten()
+                Ht[e], gt[e], Et[e] = linearise(qt[e], Y[e], Wn[e], sel(Sc, e), sel(Of, e), Tr[e],
+                                                sel(Dr, e))
         iters += 1
         accept = good & (Et < E)
         rho = (E - Et) / pred.clamp_min(1e-300)

@@ -193,7 +193,7 @@ def test_warm_start_never_worse_and_flags_disagreement(toy):
     y = fk(toy, q).markers + 0.001 * torch.randn(80, len(toy.markers), 3, generator=g, dtype=F64)
     r = solve_ik(toy, y, options=IKOptions(warm_start=True))
     assert not r.init_disagreement.any()
-    assert torch.allclose(r.coordinates, solve_ik(toy, y).coordinates, atol=1e-6)
+    assert torch.allclose(r.coordinates, solve_ik(toy, y).coordinates, atol=1e-4)  # xtol 1e-5
     # random poses with dropout: the two starts sometimes end in different minima
     q = random_poses(toy, 400, 8)
     y = fk(toy, q).markers
