@@ -5,8 +5,8 @@ solved: no standard marker observes the toes).  5 mm noise + 20 % dropouts, plus
 frames where all markers of a segment (group) are missing: every coordinate that
 moves no observed marker and every one the markers fix only jointly with others
 is flagged in ``IKResult.unobservable``; the error of each other coordinate must
-be what the noise implies.  Linearising the
-weighted least-squares problem at the truth, ``e = (J^T W J)^+ J^T W n`` with
+be what the noise implies.  Linearising the weighted least-squares problem at
+the truth, ``e = (J^T W J)^+ J^T W n`` with
 ``n ~ N(0, sigma^2 I)``, so ``Cov(e) = sigma^2 A^+ (J^T W^2 J) A^+``, ``A = J^T W J``
 (the sandwich form: IK's weights are not the inverse noise variances, so this
 is the estimator's covariance, above the Cramer-Rao bound).  Asserted:
@@ -17,10 +17,16 @@ is the estimator's covariance, above the Cramer-Rao bound).  Asserted:
   inside its two-sided 1e-3 interval (Wilson-Hilferty), i.e. IK is as
   accurate as the noise allows -- not worse, and not suspiciously better.
 
-Only coordinates in the linear regime are tested: rotations with
-``sigma_c < 0.1 rad`` (the first neglected term is ~sigma/2 relative).  With 5 mm
-noise on markers 1-5 cm from a finger joint, finger and thumb coordinates have
-sigma of 10-40 deg, beyond that regime (their range clamps decide).
+Linear regime.  The bound is checked on coordinates with ``sigma_c < 0.1 rad``
+(the first neglected term is ~sigma/2 relative) that are not coupled to one
+outside it: the error a nonlinear coordinate ``n`` passes on to ``c`` is about
+``rho_cn sigma_c`` per ``sigma_n`` of nonlinear departure, so ``|rho_cn| > 0.2``
+excludes ``c`` (e.g. elbow flexion when a frame keeps a single radius marker
+and the pronation sigma reaches 20 deg).  For the same reason the bound is
+checked on the body marker set (every marker but the 32 hand markers): with
+5 mm noise on markers 1-10 cm from the finger and wrist joints the fingers have
+sigma of 20-70 deg and correlations up to 0.9 reach into wrist and arm.  The
+hands take part in the flag test.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ BASE = SynthOptions(static_frames=30, motion_frames=120, motions=1, gaps=0.0)
 STEP = 10          # every 10th frame of 1.2 s: the whole gait cycle in 12 frames
 ALPHA = 1e-3
 LINEAR_SIGMA = 0.1  # rad
+MAX_RHO = 0.2       # correlation with a nonlinear coordinate that still leaves c linear
 
 
 def _structurally_unobservable(model, observed: torch.Tensor) -> torch.Tensor:
@@ -188,20 +195,33 @@ def _covariance(sj, q, mask, free):
     return cov, ident
 
 
-def test_noisy_errors_within_what_the_noise_implies(noisy):
-    sj, y, mask, q, res = noisy
+@pytest.fixture(scope="module")
+def noisy_body():
+    o = dataclasses.replace(BASE, noise_mm=5.0, dropout=0.2)
+    sj = make_subjects("full_body", 2, 4242, options=o, remove="hands")
+    tr = sj.motions[0]
+    y, mask, q = tr.positions[:, ::STEP], tr.mask[:, ::STEP], tr.q[:, ::STEP]
+    return sj, y, mask, q, solve_ik(sj.compiled, y, mask, scale=sj.scale, offsets=sj.offsets)
+
+
+def test_noisy_errors_within_what_the_noise_implies(noisy_body):
+    sj, y, mask, q, res = noisy_body
     m = sj.model
     S, F, C = q.shape
     free = (~res.unobservable & torch.tensor([not c.locked for c in m.coordinates])).reshape(S * F, C)
     cov, ident = _covariance(sj, q, mask, free)
     sig = cov.diagonal(dim1=1, dim2=2).sqrt()
     rot = torch.tensor([c.kind == "rotational" for c in m.coordinates])
-    lin = free & ident & ((sig < LINEAR_SIGMA) | ~rot)
+    nonlin = free & rot & ((sig >= LINEAR_SIGMA) | ~ident)
+    rho = (cov / (sig.unsqueeze(2) * sig.unsqueeze(1))).nan_to_num(0.0).abs()
+    coupled = (rho * nonlin.unsqueeze(1)).amax(-1) > MAX_RHO
+    lin = free & ident & ~nonlin & ~coupled
+    assert int(lin.sum()) > 0.75 * int(free.sum())        # most coordinate-frames are tested
+    assert not bool(free[:, [i for i, c in enumerate(m.coordinates) if c.requires]].any())  # fingers held
     err = (res.coordinates - q).reshape(S * F, C)
     z = err[lin] / sig[lin]
     N = int(lin.sum())
     k = NormalDist().inv_cdf(1 - ALPHA / (2 * N))
-    assert N > 30 * S * F
     assert float(z.abs().max()) <= k, f"max |z| {float(z.abs().max()):.2f} > {k:.2f}"
     # chi-square of the whitened errors over all frames, dof = sum of tested coordinates
     d2 = 0.0
@@ -213,9 +233,6 @@ def test_noisy_errors_within_what_the_noise_implies(noisy):
     print(f"max |z| {float(z.abs().max()):.2f} (bound {k:.2f}); chi2 {d2:.0f} in "
           f"({wh(ALPHA / 2):.0f}, {wh(1 - ALPHA / 2):.0f}), dof {N}")
     assert wh(ALPHA / 2) < d2 < wh(1 - ALPHA / 2), (d2, N)
-    # the body (not hand) coordinates are tested in most frames; the rest lost markers to dropouts
-    body = free & ident & torch.tensor([not (c.component or "").endswith("hand") for c in m.coordinates])
-    assert int((lin & body).sum()) > 0.9 * int(body.sum())
 
 
 @pytest.mark.xfail(strict=True, reason="cold start: the left arm starts at the T-pose default and, "
