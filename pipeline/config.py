@@ -34,7 +34,7 @@ __all__ = ["Key", "Section", "Config", "register_section", "registered_sections"
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
 #: modules whose import registers config sections (append yours)
-SECTION_PROVIDERS: tuple[str, ...] = ("pipeline.io.session", "pipeline.static.options")
+SECTION_PROVIDERS: tuple[str, ...] = ("pipeline.io.session", "pipeline.static.options", "pipeline.archive.options", "pipeline.report.options")
 _KINDS = ("str", "int", "float", "bool", "path", "list[str]", "list[float]")
 
 

@@ -1,1 +1,36 @@
-"""report package."""
+"""Reports: per-subject tables and files, dataset QC, report.html.
+
+    subject_tables(scaled, ik_results, s, batch=None) -> {name: DataFrame}     (tables.py)
+    write_static_outputs(scaled, s, folder) / write_subject_outputs(...)  (subject_files.py)
+    compute_qc(out_dir, QCOptions()) -> QCResult; write_qc(out_dir, qc)        (qc.py)
+    write_report(out_dir, qc) -> DIR/report.html                               (html.py)
+    QCOptions                                       the [qc] section (options.py)
+
+``mocap qc DIR`` (command.py).  Tables and checks: ``docs/reports.md``.
+Imports are lazy so that ``pipeline.config`` can import :mod:`.options` cheaply.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["subject_tables", "write_static_outputs", "write_subject_outputs", "compute_qc", "write_qc",
+           "QCResult", "write_report", "QCOptions"]
+
+_LAZY = {"subject_tables": ".tables", "write_static_outputs": ".subject_files",
+         "write_subject_outputs": ".subject_files", "compute_qc": ".qc", "write_qc": ".qc",
+         "QCResult": ".qc", "write_report": ".html", "QCOptions": ".options"}
+
+
+def __getattr__(name: str):
+    try:
+        mod = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'pipeline.report' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_LAZY))

@@ -1,0 +1,98 @@
+"""``mocap run ROOT... --out DIR``: every session under the roots -> outputs, manifest, QC, report.
+
+Exit status: 0 every session done; 1 any session failed (everything else is
+still written) or the QC could not be computed; 2 usage (bad arguments, a
+root that is not a folder or is inside DIR, a bad config file or model).
+Details: ``docs/archive.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError, ModelError, SessionError
+
+HELP = "process an archive: discover sessions, static + IK in batches, resumable, QC + report.html"
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
+    return v
+
+
+def add_arguments(p) -> None:
+    p.add_argument("roots", nargs="+", metavar="ROOT", help="archive folders to search for sessions")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (resumable)")
+    p.add_argument("--config", help="run configuration TOML ([session], [static], [run], [qc])")
+    p.add_argument("--model", help="built-in model name or model file (default [run] model)")
+    p.add_argument("--batch-size", type=_positive, help="subjects per batch (default [run] batch_size)")
+    p.add_argument("--jobs", type=_positive, help="worker processes (default [run] jobs)")
+    p.add_argument("--format", help="comma list of mot, sto, simm (default [run] formats)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--force", action="store_true", help="redo every session")
+    again.add_argument("--retry-failed", action="store_true",
+                       help="only redo sessions whose last attempt failed or was interrupted")
+    p.add_argument("--progress", action="store_true", help="progress bar on a terminal")
+    p.add_argument("--dry-run", action="store_true", help="list what would be processed and stop")
+
+
+def _usage(msg: str) -> int:
+    print(f"mocap run: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args) -> int:
+    from ..config import load_config
+    from .options import RunOptions
+    from .runner import _model_hash, run_archive
+
+    over: dict = {}
+    if args.model:
+        over["model"] = args.model
+    if args.batch_size:
+        over["batch_size"] = args.batch_size
+    if args.jobs:
+        over["jobs"] = args.jobs
+    if getattr(args, "threads", None) is not None:   # the global `mocap --threads N` (default 1)
+        over["threads"] = args.threads
+    if args.format:
+        over["formats"] = [f.strip() for f in args.format.split(",") if f.strip()]
+    for r in args.roots:
+        if not Path(r).is_dir():
+            return _usage(f"{r}: not a folder")
+    out_real = os.path.realpath(args.out)
+    for r in args.roots:
+        rp = os.path.realpath(r)
+        if rp == out_real or rp.startswith(out_real + os.sep):
+            return _usage(f"{r}: the archive root is the output folder or inside it; choose another --out")
+    try:
+        from ..config import config_from_dict
+
+        cfg = load_config(args.config)
+        if over:
+            cfg = config_from_dict({"run": over}, source="<command line>", base=cfg)
+        _model_hash(RunOptions.from_config(cfg).model)
+    except (ConfigError, ModelError, SessionError) as e:
+        return _usage(str(e))
+    summary = run_archive(args.roots, args.out, config=args.config, overrides={"run": over} if over else None,
+                          force=args.force, retry_failed=args.retry_failed, progress_bar=args.progress,
+                          dry_run=args.dry_run, argv=sys.argv)
+    if args.dry_run:
+        return 0
+    print(f"run: {summary.sessions} session(s): {summary.processed} processed ({summary.done} done), "
+          f"{summary.skipped} up to date, {len(summary.failed)} failed; {summary.frames} frames in "
+          f"{summary.seconds:.1f} s; QC flags: {summary.qc_flags if summary.qc_flags is not None else '-'} "
+          f"-> {Path(args.out) / 'report.html'}")
+    for name in summary.failed:
+        print(f"  failed: {name} (see {Path(args.out) / name / 'error.txt'})")
+    if summary.qc_error:
+        print(f"  QC failed: {summary.qc_error} (see {Path(args.out) / 'run.log'})")
+    return summary.exit_code

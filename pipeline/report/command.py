@@ -1,0 +1,52 @@
+"""``mocap qc DIR [--config FILE]``: recompute the dataset QC and report.html from a run's outputs.
+
+Reads ``DIR/manifest.jsonl`` and the per-session files, writes ``DIR/qc/*.csv``
+and ``DIR/report.html`` (the same files ``mocap run`` writes at its end; use
+this after changing ``[qc]`` thresholds).  Exit status 0 when written, 2 for
+a folder that is not a run's output.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..config import Config, load_config
+
+HELP = "dataset QC (marker placement, residuals, missing data, asymmetry) + report.html of a run"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("out", metavar="DIR", help="output folder of `mocap run` (or `mocap static`)")
+    p.add_argument("--config", help="run configuration TOML ([qc] thresholds)")
+
+
+def qc_folder(out: str | Path, config: Config):
+    """Compute and write the QC tables and report.html of ``out``; returns the QCResult."""
+    from .html import write_report
+    from .options import QCOptions
+    from .qc import compute_qc, write_qc
+
+    qc = compute_qc(out, QCOptions.from_config(config))
+    write_qc(out, qc)
+    write_report(out, qc)
+    return qc
+
+
+def run(args) -> int:
+    from ..archive.manifest import MANIFEST
+
+    out = Path(args.out)
+    if not out.is_dir() or not ((out / MANIFEST).is_file() or any(out.glob("*/static_report.json"))):
+        print(f"mocap qc: error: {out} holds no run outputs (no {MANIFEST}, no */static_report.json)",
+              file=sys.stderr)
+        return 2
+    qc = qc_folder(out, load_config(args.config))
+    s = qc.sessions
+    print(f"qc: {len(s)} session(s) ({int((s['status'] != 'done').sum())} failed), {len(qc.flags)} flag(s) "
+          f"-> {out / 'qc'}, {out / 'report.html'}")
+    for msg in qc.flags["message"].head(20):
+        print(f"  {msg}")
+    if len(qc.flags) > 20:
+        print(f"  ... {len(qc.flags) - 20} more in {out / 'qc' / 'flags.csv'}")
+    return 0

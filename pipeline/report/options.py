@@ -1,0 +1,73 @@
+"""``QCOptions``: thresholds of the dataset QC (run-config section ``[qc]``).
+
+Millimetres and seconds here because these are reporting thresholds people
+type; the QC converts once.  Defaults live in ``configs/default.toml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from ..config import Config, Key, register_section
+from ..errors import ConfigError
+
+__all__ = ["QCOptions"]
+
+
+def _positive(v) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _fraction(v) -> str | None:
+    return None if 0.0 < v <= 1.0 else "must be in (0, 1]"
+
+
+register_section("qc", {
+    "z_threshold": Key("float", "flag a marker offset whose robust z-score (distance from the dataset "
+                                "median in units of 1.4826 MAD, largest axis) exceeds this",
+                       check=_positive),
+    "min_offset_mm": Key("float", "... and which is at least this far (mm) from the dataset median",
+                         check=lambda v: None if v >= 0 else "must be >= 0"),
+    "spread_floor_mm": Key("float", "smallest robust spread (mm) used for z-scores (keeps a tight "
+                                    "dataset from flagging millimetres)", check=_positive),
+    "min_subjects": Key("int", "a marker keyword needs this many subjects for offset statistics",
+                        check=lambda v: None if v >= 3 else "must be >= 3"),
+    "max_static_residual_mm": Key("float", "flag a marker with model offsets (critical markers) whose "
+                                           "static-fit residual exceeds this (mm)", check=_positive),
+    "max_ik_residual_mm": Key("float", "flag a marker whose median IK residual over a session's "
+                                       "motion frames exceeds this (mm)", check=_positive),
+    "max_missing_fraction": Key("float", "flag a marker missing in more than this fraction of a "
+                                         "motion trial's frames", check=_fraction),
+    "max_gap_s": Key("float", "flag a gap longer than this (s) in a motion trial", check=_positive),
+    "max_asymmetry": Key("float", "flag left/right scale factors differing by more than this fraction "
+                                  "of their mean (0.05 = 5 %)", check=_positive),
+}, doc="dataset QC thresholds (mocap run / mocap qc)")
+
+
+@dataclass(frozen=True)
+class QCOptions:
+    """Thresholds of :func:`pipeline.report.qc.compute_qc` (see the ``[qc]`` keys)."""
+
+    z_threshold: float = 3.5
+    min_offset_mm: float = 15.0
+    spread_floor_mm: float = 2.0
+    min_subjects: int = 5
+    max_static_residual_mm: float = 20.0
+    max_ik_residual_mm: float = 20.0
+    max_missing_fraction: float = 0.2
+    max_gap_s: float = 0.5
+    max_asymmetry: float = 0.05
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "QCOptions":
+        known = {f.name for f in fields(QCOptions)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"[qc] unknown key(s) {sorted(unknown)}", path=source,
+                              fix=f"allowed keys: {sorted(known)}")
+        return QCOptions(**dict(d))
+
+    @staticmethod
+    def from_config(config: Config) -> "QCOptions":
+        return QCOptions.from_dict(dict(config["qc"]))

@@ -1,0 +1,271 @@
+"""The dataset QC checks: pure functions from concatenated per-session tables to QC tables + flags.
+
+Robust statistics (Iglewicz & Hoaglin 1993, *How to Detect and Handle
+Outliers*): per marker keyword and axis, centre = median, spread
+``sigma = 1.4826 MAD`` (consistent with the SD for normal data), raised to a
+floor so a very tight dataset does not flag millimetres; robust z =
+``(x - median) / sigma``.  Marker offsets are compared **normalised by the
+segment's scale factors** (offset / s, per axis), i.e. in the unscaled
+model's frame, so body size does not look like misplacement; deviations are
+reported back in the subject's own millimetres.
+
+Every flag row says which session, marker and trial, how far from the
+dataset (mm, z), the threshold, and what to check (``message``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .options import QCOptions
+
+__all__ = ["FLAG_COLUMNS", "offset_check", "static_residual_check", "ik_residual_check",
+           "missing_check", "asymmetry_check", "joint_centre_methods", "failed_flags"]
+
+FLAG_COLUMNS = ["severity", "check", "session", "subject", "trial", "marker", "keyword", "segment",
+                "value", "unit", "dataset_median", "deviation_mm", "z", "threshold", "message"]
+_MAD_TO_SD = 1.4826
+_AX = ("x", "y", "z")
+
+
+def _flags(rows: list[dict]) -> pd.DataFrame:
+    return pd.DataFrame(rows, columns=FLAG_COLUMNS)
+
+
+def _direction(axis: int, value_mm: float, segment: str) -> str:
+    """Segment-frame axis in anatomical words (model frames: X anterior, Y superior, Z right)."""
+    if axis == 0:
+        return "anterior" if value_mm > 0 else "posterior"
+    if axis == 1:
+        return "superior" if value_mm > 0 else "inferior"
+    side = "r" if str(segment).endswith("_r") else "l" if str(segment).endswith("_l") else None
+    if side is None:
+        return "to the right" if value_mm > 0 else "to the left"
+    lateral = (value_mm > 0) == (side == "r")
+    return "lateral" if lateral else "medial"
+
+
+def _label(df: pd.DataFrame) -> pd.Series:
+    """Marker identity across sessions: the keyword, else the model marker name."""
+    return df["keyword"].where(df["keyword"].notna() & (df["keyword"].astype(str) != ""), df["name"])
+
+
+def offset_check(markers: pd.DataFrame, scales: pd.DataFrame, opts: QCOptions):
+    """Personalised marker offsets vs the dataset -> ``(per_subject, stats, flags)``.
+
+    ``markers``: concatenated ``markers.csv`` with a ``session`` (and ``subject``,
+    ``static``) column; ``scales``: concatenated ``scale_factors.csv`` with ``session``.
+    """
+    cols = ["session", "subject", "marker", "keyword", "name", "segment", "n_subjects",
+            "norm_x", "norm_y", "norm_z", "dev_x_mm", "dev_y_mm", "dev_z_mm", "distance_mm",
+            "z_x", "z_y", "z_z", "z", "flagged"]
+    scols = ["marker", "segment", "n_subjects", "median_x", "median_y", "median_z",
+             "sigma_x_mm", "sigma_y_mm", "sigma_z_mm", "evaluated"]
+    m = markers[markers["personalised"].astype(bool)].copy() if len(markers) else markers
+    if not len(m):
+        return pd.DataFrame(columns=cols), pd.DataFrame(columns=scols), _flags([])
+    sc = scales[["session", "segment", "sx", "sy", "sz"]]
+    m = m.merge(sc, on=["session", "segment"], how="left", validate="many_to_one")
+    m["marker"] = _label(m)
+    off = m[["offset_x", "offset_y", "offset_z"]].to_numpy(float)
+    s = m[["sx", "sy", "sz"]].to_numpy(float)
+    norm = off / s
+    for a, ax in enumerate(_AX):
+        m[f"norm_{ax}"] = norm[:, a]
+    g = m.groupby("marker", sort=True)
+    med = np.stack([g[f"norm_{ax}"].transform("median").to_numpy() for ax in _AX], 1)
+    absdev = np.abs(norm - med)
+    m[["_a0", "_a1", "_a2"]] = absdev
+    mad = np.stack([m.groupby("marker")[f"_a{a}"].transform("median").to_numpy() for a in range(3)], 1)
+    sigma = np.maximum(_MAD_TO_SD * mad, opts.spread_floor_mm / 1000.0)
+    n = g["session"].transform("nunique").to_numpy()
+    dev_mm = (norm - med) * s * 1000.0
+    z = (norm - med) / sigma
+    m["n_subjects"] = n
+    for a, ax in enumerate(_AX):
+        m[f"dev_{ax}_mm"] = dev_mm[:, a]
+        m[f"z_{ax}"] = z[:, a]
+    m["distance_mm"] = np.linalg.norm(dev_mm, axis=1)
+    m["z"] = np.abs(z).max(1)
+    evaluated = n >= opts.min_subjects
+    m["flagged"] = evaluated & (m["z"] > opts.z_threshold) & (m["distance_mm"] >= opts.min_offset_mm)
+    stats = (m.assign(_sx=sigma[:, 0] * 1000, _sy=sigma[:, 1] * 1000, _sz=sigma[:, 2] * 1000,
+                      _mx=med[:, 0], _my=med[:, 1], _mz=med[:, 2])
+             .groupby("marker", sort=True)
+             .agg(segment=("segment", "first"), n_subjects=("session", "nunique"),
+                  median_x=("_mx", "first"), median_y=("_my", "first"), median_z=("_mz", "first"),
+                  sigma_x_mm=("_sx", "first"), sigma_y_mm=("_sy", "first"), sigma_z_mm=("_sz", "first"))
+             .reset_index())
+    stats["evaluated"] = stats["n_subjects"] >= opts.min_subjects
+    rows = []
+    for r in m[m["flagged"]].itertuples(index=False):
+        dv = np.array([r.dev_x_mm, r.dev_y_mm, r.dev_z_mm])
+        a = int(np.argmax(np.abs(dv)))      # describe the largest displacement in mm
+        where = f" on {r.static}" if isinstance(getattr(r, "static", None), str) else ""
+        rows.append({
+            "severity": "warning", "check": "marker_offset", "session": r.session, "subject": r.subject,
+            "trial": None, "marker": r.name, "keyword": r.keyword, "segment": r.segment,
+            "value": r.distance_mm, "unit": "mm", "dataset_median": 0.0, "deviation_mm": r.distance_mm,
+            "z": r.z, "threshold": opts.z_threshold,
+            "message": (f"{r.session}: marker {r.name} ({r.marker}) on {r.segment} sits "
+                        f"{r.distance_mm:.0f} mm from where the other {int(r.n_subjects) - 1} subjects "
+                        f"have it (robust z {r.z:.1f}; {abs(dv[a]):.0f} mm {_direction(a, dv[a], r.segment)}). "
+                        f"Check its placement and label{where}. If several markers of {r.segment} are "
+                        "flagged together, check the markers that define the segment (its joint "
+                        "centres) instead; if it was placed there on purpose, ignore this.")})
+    per = m[cols].sort_values(["marker", "session"], kind="stable").reset_index(drop=True)
+    return per, stats[scols], _flags(rows)
+
+
+def static_residual_check(markers: pd.DataFrame, opts: QCOptions):
+    """Static-fit residuals of markers that keep model offsets -> ``(table, flags)``."""
+    cols = ["session", "subject", "marker", "keyword", "name", "segment", "role", "residual_mm",
+            "dataset_median_mm", "n_subjects", "flagged"]
+    if not len(markers):
+        return pd.DataFrame(columns=cols), _flags([])
+    m = markers[markers["present"].astype(bool) & ~markers["personalised"].astype(bool)
+                & markers["static_residual"].notna()].copy()
+    m["marker"] = _label(m)
+    m["residual_mm"] = m["static_residual"].astype(float) * 1000.0
+    g = m.groupby("marker")
+    m["dataset_median_mm"] = g["residual_mm"].transform("median")
+    m["n_subjects"] = g["session"].transform("nunique")
+    m["flagged"] = m["residual_mm"] > opts.max_static_residual_mm
+    rows = []
+    for r in m[m["flagged"]].itertuples(index=False):
+        where = f" on the static trial {r.static}" if isinstance(getattr(r, "static", None), str) else ""
+        rows.append({
+            "severity": "warning", "check": "static_residual", "session": r.session, "subject": r.subject,
+            "trial": None, "marker": r.name, "keyword": r.keyword, "segment": r.segment,
+            "value": r.residual_mm, "unit": "mm", "dataset_median": r.dataset_median_mm,
+            "deviation_mm": r.residual_mm - r.dataset_median_mm, "z": np.nan,
+            "threshold": opts.max_static_residual_mm,
+            "message": (f"{r.session}: the static fit misses {r.name} ({r.marker}, {r.role}) by "
+                        f"{r.residual_mm:.0f} mm (dataset median {r.dataset_median_mm:.0f} mm, "
+                        f"{int(r.n_subjects)} subjects). It keeps the model's offset, so it is probably "
+                        f"misplaced or mislabelled: check it{where}.")})
+    return m[cols].sort_values(["marker", "session"], kind="stable").reset_index(drop=True), _flags(rows)
+
+
+def ik_residual_check(ik: pd.DataFrame, opts: QCOptions):
+    """Per session x marker median IK residual (mm) vs threshold -> ``(table, flags)``.
+
+    ``ik`` columns: session, subject, name, keyword, segment, frames, median_mm, p95_mm.
+    """
+    cols = ["session", "subject", "marker", "keyword", "name", "segment", "frames", "median_mm",
+            "p95_mm", "dataset_median_mm", "flagged"]
+    if not len(ik):
+        return pd.DataFrame(columns=cols), _flags([])
+    m = ik.copy()
+    m["marker"] = _label(m)
+    m["dataset_median_mm"] = m.groupby("marker")["median_mm"].transform("median")
+    m["flagged"] = m["median_mm"] > opts.max_ik_residual_mm
+    rows = []
+    for r in m[m["flagged"]].itertuples(index=False):
+        rows.append({
+            "severity": "warning", "check": "ik_residual", "session": r.session, "subject": r.subject,
+            "trial": None, "marker": r.name, "keyword": r.keyword, "segment": r.segment,
+            "value": r.median_mm, "unit": "mm", "dataset_median": r.dataset_median_mm,
+            "deviation_mm": r.median_mm - r.dataset_median_mm, "z": np.nan,
+            "threshold": opts.max_ik_residual_mm,
+            "message": (f"{r.session}: {r.name} ({r.marker}) is {r.median_mm:.0f} mm from the model in "
+                        f"the median motion frame ({int(r.frames)} frames; dataset median "
+                        f"{r.dataset_median_mm:.0f} mm). Check its label and placement in the motion "
+                        "trials (swapped labels, a marker that moved or fell off?).")})
+    return m[cols].sort_values(["marker", "session"], kind="stable").reset_index(drop=True), _flags(rows)
+
+
+def missing_check(missing: pd.DataFrame, opts: QCOptions):
+    """Missing data of keyword markers in motion trials -> ``(table, flags)`` (one row per
+    session x trial x marker)."""
+    cols = ["session", "subject", "trial", "file", "marker", "name", "in_file", "frames",
+            "missing_fraction", "longest_gap_frames", "longest_gap_s", "flagged"]
+    if not len(missing):
+        return pd.DataFrame(columns=cols), _flags([])
+    m = missing[(missing["kind"] == "motion") & missing["is_keyword"].astype(bool)].copy()
+    m["flagged"] = (m["missing_fraction"] > opts.max_missing_fraction) | (m["longest_gap_s"] > opts.max_gap_s)
+    rows = []
+    for r in m[m["flagged"]].itertuples(index=False):
+        name = r.name if isinstance(r.name, str) else r.marker
+        if not bool(r.in_file):
+            msg = (f"{r.session}/{r.trial}: {r.marker} is in the static trial but absent from {r.file}. "
+                   "Check the marker's label in this trial (renamed or not labelled?).")
+        else:
+            msg = (f"{r.session}/{r.trial}: {name} ({r.marker}) is missing in "
+                   f"{100 * r.missing_fraction:.0f} % of {int(r.frames)} frames, longest gap "
+                   f"{r.longest_gap_s:.2f} s ({int(r.longest_gap_frames)} frames). Check labelling and "
+                   f"gap filling of {r.file} in the capture software.")
+        rows.append({
+            "severity": "warning", "check": "missing_data", "session": r.session, "subject": r.subject,
+            "trial": r.trial, "marker": name, "keyword": r.marker, "segment": None,
+            "value": r.missing_fraction, "unit": "fraction", "dataset_median": np.nan,
+            "deviation_mm": np.nan, "z": np.nan, "threshold": opts.max_missing_fraction, "message": msg})
+    return m[cols].reset_index(drop=True), _flags(rows)
+
+
+def asymmetry_check(scales: pd.DataFrame, opts: QCOptions):
+    """Left/right scale-group factors (``R_X`` vs ``L_X``) -> ``(table, flags)``.
+
+    asymmetry = (right - left) / mean(right, left), largest over the three axes; flagged only
+    where both sides were measured (not copied from a neighbour group or defaulted).
+    """
+    cols = ["session", "subject", "group", "right", "left", "right_source", "left_source",
+            "asymmetry", "flagged"]
+    if not len(scales):
+        return pd.DataFrame(columns=cols), _flags([])
+    g = scales[scales["scale_group"].notna()].drop_duplicates(["session", "scale_group"])
+    right = g[g["scale_group"].astype(str).str.startswith("R_")].copy()
+    right["group"] = right["scale_group"].str[2:]
+    left = g[g["scale_group"].astype(str).str.startswith("L_")].copy()
+    left["group"] = left["scale_group"].str[2:]
+    m = right.merge(left, on=["session", "group"], suffixes=("_r", "_l"))
+    if not len(m):
+        return pd.DataFrame(columns=cols), _flags([])
+    R = m[["sx_r", "sy_r", "sz_r"]].to_numpy(float)
+    L = m[["sx_l", "sy_l", "sz_l"]].to_numpy(float)
+    asym = (R - L) / ((R + L) / 2)
+    k = np.abs(asym).argmax(1)
+    m["asymmetry"] = asym[np.arange(len(m)), k]
+    m["right"] = R[np.arange(len(m)), k]
+    m["left"] = L[np.arange(len(m)), k]
+    m["subject"] = m["subject_r"]
+    m["right_source"], m["left_source"] = m["source_r"], m["source_l"]
+    # a factor copied from a neighbour group or a default says nothing about the subject
+    both = (m["right_source"] == "measured") & (m["left_source"] == "measured")
+    m["flagged"] = both & (m["asymmetry"].abs() > opts.max_asymmetry)
+    rows = []
+    for r in m[m["flagged"]].itertuples(index=False):
+        rows.append({
+            "severity": "warning", "check": "asymmetry", "session": r.session, "subject": r.subject,
+            "trial": None, "marker": None, "keyword": None, "segment": r.group,
+            "value": r.asymmetry, "unit": "fraction", "dataset_median": np.nan, "deviation_mm": np.nan,
+            "z": np.nan, "threshold": opts.max_asymmetry,
+            "message": (f"{r.session}: R_{r.group} scale {r.right:.3f} vs L_{r.group} {r.left:.3f} "
+                        f"(both measured), {100 * r.asymmetry:+.1f} %. Check the markers "
+                        "that size these segments on both sides (one misplaced knee, ankle or elbow "
+                        "marker changes one side) and the subject's measurements.")})
+    return m[cols].sort_values(["session", "group"]).reset_index(drop=True), _flags(rows)
+
+
+def joint_centre_methods(joints: pd.DataFrame) -> pd.DataFrame:
+    """How many sessions used each joint-centre method: ``joint, side, method, sessions``."""
+    cols = ["joint", "side", "method", "sessions"]
+    if not len(joints):
+        return pd.DataFrame(columns=cols)
+    return (joints.groupby(["joint", "side", "method"], sort=True)["session"].nunique()
+            .rename("sessions").reset_index()[cols])
+
+
+def failed_flags(sessions: pd.DataFrame) -> pd.DataFrame:
+    """One error flag per failed session (``sessions`` = the QC's session table)."""
+    rows = []
+    for r in sessions[sessions["status"] != "done"].itertuples(index=False):
+        fix = f" Fix: {r.fix}" if isinstance(r.fix, str) and r.fix and "-- fix:" not in str(r.error) else ""
+        rows.append({
+            "severity": "error", "check": "session_failed", "session": r.session, "subject": r.subject,
+            "trial": None, "marker": r.error_marker if isinstance(r.error_marker, str) else None,
+            "keyword": None, "segment": None, "value": np.nan, "unit": None, "dataset_median": np.nan,
+            "deviation_mm": np.nan, "z": np.nan, "threshold": np.nan,
+            "message": f"{r.session}: {r.status} at {r.stage}: {r.error}{fix}"})
+    return _flags(rows)

@@ -1,0 +1,113 @@
+"""Write one subject's outputs: static results, scaled model, IK files, missing data.
+
+    write_static_outputs(scaled, s, folder, name=..., input_warnings=...) -> [Path]
+        scale_factors.csv, joint_centers.csv, markers.csv, <name>_scaled.osim,
+        <name>_scaled.toml, static_report.json, static_report.txt
+        (a subject whose static failed gets only the two reports, with the error)
+    write_subject_outputs(scaled, ik_results, batch, s, folder, ...) -> [Path]
+        the static outputs, then per motion trial (``write_ik_outputs``) <trial>.mot
+        (and .sto / _simm.mot), <trial>_ik_frames.csv, <trial>_marker_errors.csv,
+        plus ik_summary.csv and missing_data.csv
+
+Every file written here goes through :func:`pipeline.report.atomic.atomic_write`
+(temp name in the same folder, then rename); ``write_ik_outputs`` (pipeline.io)
+writes its files directly, which is why ``mocap run`` writes a whole session
+into a staging folder and renames the folder.  ``mocap run`` uses these
+writers; ``mocap static`` should too (one writer per file).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Sequence
+
+from ..io.ik_files import safe_stem, unique_stems, write_ik_outputs
+from .atomic import atomic_write, atomic_write_text
+from .tables import ik_summary_table, missing_data_from_batch, subject_rows
+
+__all__ = ["write_static_outputs", "write_subject_outputs", "static_report_text", "STATIC_FILES",
+           "CSV_FLOAT"]
+
+#: fixed names of the per-subject static outputs (the scaled model adds <name>_scaled.osim/.toml)
+STATIC_FILES = ("scale_factors.csv", "joint_centers.csv", "markers.csv", "static_report.json",
+                "static_report.txt")
+#: float format of every CSV we write (10 significant digits: far below any tolerance)
+CSV_FLOAT = "%.10g"
+_RESERVED = ("scale_factors", "joint_centers", "markers", "static_report", "ik_summary",
+             "missing_data", "error")
+
+
+def _csv(df, path: Path) -> Path:
+    return atomic_write(path, lambda p: df.to_csv(p, index=False, float_format=CSV_FLOAT))
+
+
+def static_report_text(rep: dict, input_warnings: Sequence[str] = ()) -> str:
+    """Human-readable form of ``ScaledSubjects.report(s)``."""
+    lines = [f"subject: {rep['subject']}", f"static:  {rep['static']}", f"model:   {rep['model']}"]
+    if not rep["ok"]:
+        lines.append(f"ERROR: {rep['error']}")
+    else:
+        lines.append("components: " + ", ".join(f"{c} {'yes' if v else 'no'}"
+                                                for c, v in rep["components"].items()))
+        lines.append("joint centres: " + ", ".join(f"{j} {m}" for j, m in rep["joint_centres"].items()))
+        lines.append(f"free coordinates: {rep['free_coordinates']}")
+        lines.append(f"static fit RMS: {1000 * rep['fit_rms_m']:.2f} mm")
+        lines.append(f"personalised markers: {len(rep['personalised_markers'])}")
+        lines += [f"note: {n}" for n in rep["notes"]]
+    lines += [f"warning: {w}" for w in rep.get("warnings", [])]
+    lines += [f"input: {w}" for w in input_warnings]
+    return "\n".join(lines) + "\n"
+
+
+def write_static_outputs(scaled, s: int, folder: str | Path, *, name: str | None = None,
+                         input_warnings: Sequence[str] = ()) -> list[Path]:
+    """Static-stage files of subject ``s`` into ``folder`` (see the module docstring).
+
+    ``name`` (default the subject name) prefixes the scaled-model files.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    name = safe_stem(name or scaled.subjects[s])
+    rep = scaled.report(s)
+    rep["input_warnings"] = list(input_warnings)
+    written: list[Path] = []
+    if bool(scaled.ok[s]):
+        written.append(_csv(scaled.scale_factors(s), folder / "scale_factors.csv"))
+        written.append(_csv(scaled.joint_centers(s), folder / "joint_centers.csv"))
+        written.append(_csv(scaled.markers(s), folder / "markers.csv"))
+        written.append(atomic_write(folder / f"{name}_scaled.osim", lambda p: scaled.write_osim(s, p)))
+        written.append(atomic_write(folder / f"{name}_scaled.toml", lambda p: scaled.write_toml(s, p)))
+    written.append(atomic_write_text(folder / "static_report.json", json.dumps(rep, indent=2) + "\n"))
+    written.append(atomic_write_text(folder / "static_report.txt", static_report_text(rep, input_warnings)))
+    return written
+
+
+def write_subject_outputs(scaled, ik_results: Sequence, batch, s: int, folder: str | Path, *,
+                          name: str | None = None, formats: Sequence[str] = ("mot",),
+                          reports: bool = True) -> list[Path]:
+    """Static outputs, IK files per motion trial, ``ik_summary.csv`` and ``missing_data.csv``.
+
+    ``ik_results[t]`` is the IKResult of motion slot t (rows = ``batch`` subjects); the
+    subject must have a static result (``scaled.ok[s]``).
+    """
+    folder = Path(folder)
+    name = safe_stem(name or scaled.subjects[s])
+    written = write_static_outputs(scaled, s, folder, name=name, input_warnings=batch.warnings[s])
+    slots = [t for t, tb in enumerate(batch.motions) if bool(tb.present[s])]
+    trials = [Path(batch.motions[t].paths[s]).stem for t in slots]
+    stems = unique_stems([(None, x) for x in trials], taken=_RESERVED + (f"{name}_scaled",))
+    for t, stem in zip(slots, stems):
+        written += write_ik_outputs(subject_rows(ik_results[t], s), scaled.model, folder, [stem],
+                                    formats=formats, reports=reports)
+    T = len(batch.motions)
+    names = [None] * T
+    files = [None] * T
+    stem_of = [None] * T
+    for t, stem in zip(slots, stems):
+        names[t] = Path(batch.motions[t].paths[s]).stem
+        files[t] = Path(batch.motions[t].paths[s]).name
+        stem_of[t] = stem
+    written.append(_csv(ik_summary_table(ik_results, s, names, files, stem_of), folder / "ik_summary.csv"))
+    written.append(_csv(missing_data_from_batch(batch, s), folder / "missing_data.csv"))
+    return written
