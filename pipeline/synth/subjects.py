@@ -113,7 +113,9 @@ class SyntheticSubjects:
     in ``model.scale_groups`` order; ``scale (S, Nseg, 3)``; ``offsets (S, M, 3)`` true
     marker offsets in their scaled segment frames; ``placed (S, M)`` markers worn;
     ``active (S, C)`` coordinates that are not locked and whose ``requires`` holds on
-    the placed markers' keywords; ``q_reference (S, C)`` the sway-free static pose and
+    the placed markers' keywords (information only: the truth's FK drives every step by
+    its own coordinate, not by the fallbacks ``active`` would switch on -- that differs
+    only when some, not all, markers of a finger are removed); ``q_reference (S, C)`` the sway-free static pose and
     ``joint_centers (S, J, 3)`` its joint centres in the lab; ``trials``: static first,
     then the motions.
     """
