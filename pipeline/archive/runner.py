@@ -30,7 +30,7 @@ from typing import Sequence
 
 from .. import __version__
 from ..errors import SessionError
-from ..report.atomic import clean_staging, commit_folder
+from ..report.atomic import STAGING, clean_staging, commit_folder
 from .discover import FoundSession, discover_archive
 from .manifest import Manifest, config_hash, file_entry, fingerprint
 from .options import SPEED_KEYS, RunOptions
@@ -272,6 +272,10 @@ def run_archive(roots: Sequence[str | Path], out: str | Path, *, config: str | P
             finally:
                 _set_threads(old_threads)
                 prog.close()
+            try:
+                (out / STAGING).rmdir()        # only when empty: leftovers stay for clean_staging
+            except OSError:
+                pass
             summary.failed = [f.name for f in found
                               if manifest.sessions.get(f.name, {}).get("status") != "done"]
             summary.seconds = time.perf_counter() - t_start

@@ -1,0 +1,69 @@
+"""`mocap run` on an archive of real shared sessions (symlinks): Plug-in-Gait C3D (BELT_C),
+OpenSim gait2392 TRC with an importVariables.txt, and a truncated copy of a real C3D."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.cli import main
+from pipeline.io.mot import read_motion
+
+IMPORT = "R.Toe.Tip\tmarker\tRToe\nL.Toe.Tip\tmarker\tLToe\nR.Acromium\tmarker\tRShoulder\n" \
+         "L.Acromium\tmarker\tLShoulder\n"
+
+
+@pytest.fixture(scope="module")
+def real_run(tmp_path_factory, shared_data):
+    root = tmp_path_factory.mktemp("real") / "lab"
+    pig, g, bad = root / "2013" / "BELT_C", root / "2014" / "subject01", root / "2014" / "broken"
+    for d in (pig, g, bad):
+        d.mkdir(parents=True)
+    for n in ("PiG_Calibration-FlatFoot-Full.c3d", "PiG_Motion-FlatFoot-Full.c3d"):
+        (pig / n).symlink_to(shared_data / "btk" / n)
+    for n in ("subject01_static.trc", "subject01_walk1.trc"):
+        (g / n).symlink_to(shared_data / "opensim" / "gait2392" / n)
+    (g / "importVariables.txt").write_text(IMPORT)
+    (bad / "PiG_Calibration-FlatFoot-Full.c3d").symlink_to(shared_data / "btk" / "PiG_Calibration-FlatFoot-Full.c3d")
+    data = (shared_data / "btk" / "PiG_Motion-FlatFoot-Full.c3d").read_bytes()
+    (bad / "PiG_Motion-FlatFoot-Full.c3d").write_bytes(data[:300_000])      # truncated copy
+    out = root.parent / "out"
+    return root, out, main(["run", str(root), "--out", str(out)])
+
+
+def test_real_sessions(real_run):
+    root, out, code = real_run
+    assert code == 1
+    rec = {}
+    for line in (out / "manifest.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if r["kind"] == "session":
+            rec[r["session"]] = r
+    assert {k: v["status"] for k, v in rec.items()} == {"2013__BELT_C": "done", "2014__subject01": "done",
+                                                        "2014__broken": "failed"}
+    err = rec["2014__broken"]["error"]
+    assert err["type"] == "UnreadableTrialError" and "truncated C3D" in err["message"]
+    # MANIFEST.md: PiG motion 315 frames @ 100 Hz from frame 148; static 94 frames from frame 30
+    pig = out / "2013__BELT_C"
+    summ = pd.read_csv(pig / "ik_summary.csv")
+    assert summ["frames"].tolist() == [315] and rec["2013__BELT_C"]["frames"] == 315
+    mot = read_motion(pig / "PiG_Motion-FlatFoot-Full.mot")
+    assert mot.values.shape[0] == 315
+    np.testing.assert_allclose(mot.time[[0, -1]], [1.47, 4.61], atol=1e-9)
+    miss = pd.read_csv(pig / "missing_data.csv")
+    assert set(miss.loc[miss["kind"] == "static", "frames"]) == {94}
+    assert set(miss.loc[miss["kind"] == "motion", "rate"]) == {100.0}
+    # gait2392 walk: 151 frames @ 60 Hz, t 0-2.5 s; the mapped toe markers are used
+    g = out / "2014__subject01"
+    mot = read_motion(g / "subject01_walk1.mot")
+    assert mot.values.shape[0] == 151
+    np.testing.assert_allclose(mot.time[[0, -1]], [0.0, 2.5], atol=1e-9)
+    markers = pd.read_csv(g / "markers.csv").set_index("keyword")
+    assert bool(markers.loc["RToe", "present"]) and bool(markers.loc["LShoulder", "present"])
+    rep = json.loads((g / "static_report.json").read_text())
+    assert rep["ok"] and rep["joint_centres"]["hip_r"] == "bell"
+    flags = pd.read_csv(out / "qc" / "flags.csv")
+    assert flags.loc[flags["severity"] == "error", "session"].tolist() == ["2014__broken"]
