@@ -197,9 +197,9 @@ def process_static(batch: SessionBatch, model: Model | str, *, options: StaticOp
     okc = ok.view(S, 1, 1)
     scale = torch.where(okc, sc.segment_scale, torch.ones_like(sc.segment_scale))
     offsets = torch.where(okc, off.offsets, cm.marker_offset.to(dt).expand(S, -1, -1))
+    for w in sc.warnings:
+        _LOG.warning("model %s: %s", model.name, w)
     for s in range(S):
-        for w in sc.warnings if s == 0 else ():
-            _LOG.warning(w)
         for w in warns[s]:
             _LOG.warning("%s: %s", subjects[s], w)
     model_warn = tuple(sc.warnings)

@@ -198,7 +198,6 @@ def compute_joint_centres(obs: StaticObservations, enabled: torch.Tensor, person
         O = "L" if side == "r" else "R"
         enable = enabled[:, j]
         if joint == "hip":
-            asis = ra if side == "r" else la
             fl, fi, fp = (personal.values[f"hip_{k}_{side}"] for k in ("lateral", "inferior", "posterior"))
             bell = jc.hip_bell(ra.xyz, la.xyz, post, col(fl), col(fi), col(fp), sg)
             ll_side = torch.where(personal.given[f"leg_length_{side}"], personal.values[f"leg_length_{side}"],
@@ -217,7 +216,6 @@ def compute_joint_centres(obs: StaticObservations, enabled: torch.Tensor, person
             code = torch.where(pelvis_ok, code, torch.tensor(-1))
             cands = [_Cand(x, pelvis_valid, pelvis_ok) for x in (bell, davis, harr)]
             xyz, valid = _pick(cands, code)
-            del asis
         elif joint in ("knee", "ankle"):
             Kw = "Knee" if joint == "knee" else "Ankle"
             lat, med, other = P(f"{X}{Kw}Lat"), P(f"{X}{Kw}Med"), P(f"{O}{Kw}Lat")

@@ -95,9 +95,10 @@ def observe(batch: SessionBatch, min_present_fraction: float, dtype=torch.float6
     fraction = count.to(dtype) / n_usable.clamp_min(1).to(dtype)
     # a tiny slack so that exactly 50 % counts as present
     present = (count > 0) & (fraction >= min_present_fraction - 1e-12)
-    m = mask.to(dtype).unsqueeze(-1)
-    mean = (pos * m).sum(1) / count.clamp_min(1).unsqueeze(-1).to(dtype)
-    return StaticObservations(batch.keywords, pos * m, mask, usable, fraction, present, mean)
+    # the batch holds zeros wherever its mask is False (and frames that are not usable have no
+    # valid sample), so plain sums are masked sums: no (S, F, K, 3) temporaries
+    mean = pos.sum(1) / count.clamp_min(1).unsqueeze(-1).to(dtype)
+    return StaticObservations(batch.keywords, pos, mask, usable, fraction, present, mean)
 
 
 def model_columns(model: Model, keywords: NameIndex, vocabulary) -> torch.Tensor:

@@ -66,7 +66,7 @@ class StaticOptions:
     on_error: str = "exclude"
     max_iterations: int = 100
     pose_prior: float = 1e-5
-    max_spread: float = 0.005
+    max_spread: float = 0.01
     max_fit_rms: float = 0.02
 
     def __post_init__(self) -> None:

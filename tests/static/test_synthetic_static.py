@@ -325,3 +325,23 @@ def test_batch_equals_one_by_one(body):
             else:
                 assert torch.equal(a, b), (s, name)
         assert r.warnings[0] == whole.warnings[s] and r.notes[0] == whole.notes[s]
+
+
+def test_pipeline_synth_subjects(body):
+    """Subjects from ``pipeline.synth`` (independent anthropometry, static sway; here without
+    placement or measurement noise): centres equal the generator's per-frame centres averaged
+    over the static, except the shoulders (the generator keeps the model's torso-scaled
+    shoulder marker, the rule's offsets scale with the arm: ~1 mm); scale factors <= 0.5 %."""
+    from pipeline.synth import SynthOptions, make_subjects
+
+    o = SynthOptions(motions=0, placement_mm=0.0, noise_mm=0.0, dropout=0.0, gaps=0.0, static_frames=20)
+    syn = make_subjects(body, n=6, seed=3, options=o, markers="all")
+    pos = np.stack([syn.static_trial.nan_positions(s) for s in range(6)])
+    fake = sy.Synth(body, syn.compiled, syn.q_reference, syn.scale, syn.group_scale, syn.offsets)
+    r = process_static(sy.to_batch(fake, positions=pos), body)
+    assert bool(r.ok.all())
+    assert float((r.group_scale / syn.group_scale - 1).abs().max()) < 5e-3
+    truth = syn.static_trial.joint_centers.mean(1)        # (S, J_model, 3)
+    for j, (joint, side) in enumerate(r.joints):
+        e = (r.jc_lab[:, j] - truth[:, body.joint_index[f"{joint}_{side}"]]).norm(dim=-1).max()
+        assert float(e) < (2 * MM if joint == "shoulder" else 1e-6), (joint, side)
