@@ -345,3 +345,31 @@ def test_pipeline_synth_subjects(body):
     for j, (joint, side) in enumerate(r.joints):
         e = (r.jc_lab[:, j] - truth[:, body.joint_index[f"{joint}_{side}"]]).norm(dim=-1).max()
         assert float(e) < (2 * MM if joint == "shoulder" else 1e-6), (joint, side)
+
+
+def test_fallbacks_on_the_reference_model(body):
+    """The spec's fallbacks on the built-in model's own geometry (unscaled, default pose,
+    medial/radius/ulna markers removed): how far each lands from the model's centre, and why
+    (docs/algorithms.md).  The generator-placed markers above make them exact."""
+    syn = sy.make(body, 1, seed=0, spread=0.0, global_pose=False)
+    drop = tuple(f"{S}.{m}" for S in "RL" for m in ("Knee.Medial", "Ankle.Medial", "Elbow.Medial",
+                                                      "Wrist.Medial", "Radius", "Ulna"))
+    pers = sy.with_personal(1, ankle_diameter_r=0.08, ankle_diameter_l=0.08)
+    r_ratio = process_static(sy.to_batch(syn, drop=drop), body)
+    r_diam = process_static(sy.to_batch(syn, drop=drop, personal=pers), body)
+
+    def err(r, j):
+        return float((r.jc_lab[0, r.joints.index((j, "r"))] - syn.truth(j, "r")[0]).norm())
+    x = {m.name: syn.markers()[0, i] for i, m in enumerate(body.markers)}
+    # knee: the marker is 57.5 mm lateral, the rule moves 10 % of |ASIS - knee| = 50.9 mm
+    assert err(r_ratio, "knee") == pytest.approx(0.0575 - 0.1 * float((x["R.ASIS"] - x["R.Knee"]).norm()), abs=1e-9)
+    # ankle: the malleoli lie on the oblique talocrural axis; moving 40 mm mediolaterally from
+    # the lateral one leaves its 4.1 mm posterior and 5.5 mm inferior offset
+    lat = torch.tensor([-0.004140886, -0.439537014 + 0.434, 0.0393979])
+    assert err(r_diam, "ankle") == pytest.approx(float((lat - torch.tensor([0, 0, 0.04])).norm()), abs=1e-6)
+    assert r_diam.method(0, "ankle", "r") == "diameter" and 0.006 < err(r_ratio, "ankle") < 0.009
+    # elbow: 14 % of the shoulder-elbow marker distance ~ the 40 mm epicondyle offset, but the
+    # direction V1 x V2 carries the trunk axis' 7 deg lean
+    assert 0.004 < err(r_ratio, "elbow") < 0.006
+    # wrist: 15 % of the forearm (40 mm) vs the model's dorsal marker 24 mm from the centre
+    assert 0.016 < err(r_ratio, "wrist") < 0.018
