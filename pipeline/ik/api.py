@@ -39,10 +39,15 @@ class IKOptions:
     """Settings of the ``[ik]`` config section (all optional).
 
     dtype: "float64" (default) or "float32"; tolerances default per dtype
-    (float64: xtol 1e-5 rad, ftol 1e-8; float32: xtol 1e-4, ftol 1e-6).
+    (float64: xtol 1e-5 rad, ftol 1e-8, mtol 0.02 mm; float32: xtol 1e-4, ftol 1e-6,
+    mtol 0.1 mm).  A frame converges when an accepted step is below xtol, lowers the
+    cost by less than ftol (relative), or moves the markers by less than mtol (RMS).
     warm_start: also solve every frame from the previous frame's solution and
     keep the better one; frames whose two solutions differ by more than
-    ``disagreement_deg`` are flagged.  chunk: frames per solver batch, further capped so
+    ``disagreement_deg`` are flagged.  rescue: frames whose fit error exceeds
+    ``rescue_factor`` x the median of their trial (+1 mm) are re-solved from the
+    neighbouring frames' solutions and from the anatomical zero pose; the lowest cost
+    wins (a changed solution is flagged like a disagreement).  chunk: frames per solver batch, further capped so
     that one batch's working set (dense C x C and step x step blocks) stays within
     ``memory_mb``.
     """
@@ -51,11 +56,14 @@ class IKOptions:
     max_iterations: int = 60
     xtol: float | None = None
     ftol: float | None = None
+    mtol: float | None = None
     lambda0: float = 1e-5
     chunk: int = 10_000
     memory_mb: int = 768
     warm_start: bool = False
     disagreement_deg: float = 5.0
+    rescue: bool = True
+    rescue_factor: float = 2.0
     min_markers: int = 3
     observability: float = 1e-9
     marker_weights: Mapping[str, float] = field(default_factory=dict)
@@ -66,7 +74,7 @@ class IKOptions:
         for name in ("max_iterations", "chunk", "min_markers", "memory_mb"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ConfigError(f"[ik] {name} must be a positive integer")
-        for name in ("xtol", "ftol"):
+        for name in ("xtol", "ftol", "mtol"):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ConfigError(f"[ik] {name} must be > 0")
@@ -92,6 +100,7 @@ class IKOptions:
         return LMOptions(max_iterations=self.max_iterations,
                          xtol=self.xtol or (1e-4 if f32 else 1e-5),
                          ftol=self.ftol or (1e-6 if f32 else 1e-8),
+                         mtol=self.mtol or (1e-4 if f32 else 2e-5),
                          gtol=1e-8 if f32 else 1e-12,
                          lambda0=self.lambda0, observability=self.observability,
                          min_markers=self.min_markers)
@@ -192,19 +201,39 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
     disagree = torch.zeros(B, dtype=torch.bool)
     idx_real = torch.nonzero(real.reshape(B)).flatten()
 
-    def run(idx, q_start=None):
+    def run(idx, q_start=None, zero=False):
         sb = subj[idx]
         y, w = chunk_targets(idx)
         sc = None if scale is None else scale[sb]
         of = None if offsets is None else offsets[sb]
         dr = None if drivers_s is None else drivers_s[sb]
         if q_start is None:
-            q_start, _ = initial_guess(cm, st, y, w, sc, of)
+            q_start, _ = initial_guess(cm, st, y, w, sc, of, chains=not zero)
+            if zero:  # anatomical zero for every non-root coordinate (within its range)
+                z = torch.clamp(torch.zeros_like(q_start), lo_c, hi_c)
+                keep = torch.zeros(C, dtype=torch.bool)
+                keep[st.root_coords] = True
+                q_start = torch.where(keep | ~free[sb], q_start, z)
         out = solve_frames(cm, y, w, q_start, free=free[sb], scale=sc, offsets=of,
                            task_ref=task_r.expand(idx.numel(), -1), task_weight=task_w,
                            drivers=dr, options=lm)
         return out
 
+    def take(idx, out, flag: bool):
+        """Keep ``out`` where it beats the current solution; flag big changes."""
+        diff = (out.q - q_all[idx]).abs()[:, rot_c].amax(-1) if bool(rot_c.any()) \
+            else torch.zeros(idx.numel(), dtype=dt)
+        better = (out.status == 0) & ((out.cost < cost[idx] * (1 - 1e-9)) | (status[idx] != 0))
+        if flag:
+            disagree[idx] |= (diff > math.radians(options.disagreement_deg)) & torch.isfinite(diff)
+        sel = idx[better]
+        q_all[sel], cost[sel] = out.q[better], out.cost[better]
+        iters[sel] += out.iterations[better]
+        status[sel] = out.status[better]
+        unobs[sel] = ~out.observable[better] & free[subj[sel]] & (task_w == 0)
+
+    lo_c, hi_c = cm.coord_min.to(dt), cm.coord_max.to(dt)
+    rot_c = torch.tensor([c.kind == "rotational" for c in m.coordinates])
     done = 0
     for a in range(0, idx_real.numel(), chunk):
         idx = idx_real[a:a + chunk]
@@ -215,24 +244,38 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
         done += idx.numel()
         if progress is not None:
             progress(done, idx_real.numel())
+    frame_in_row = idx_real % F
     if options.warm_start:
         # previous frame of the same subject (frame 0 keeps its own start)
-        prev = torch.where(idx_real % F > 0, idx_real - 1, idx_real)
+        prev = torch.where(frame_in_row > 0, idx_real - 1, idx_real)
         for a in range(0, idx_real.numel(), chunk):
             idx = idx_real[a:a + chunk]
             qs = q_all[prev[a:a + chunk]]
             ok = torch.isfinite(qs).all(-1)
-            if not bool(ok.any()):
-                continue
-            idx, qs = idx[ok], qs[ok]
-            out = run(idx, qs)
-            rot = torch.tensor([c.kind == "rotational" for c in m.coordinates])
-            diff = (out.q - q_all[idx]).abs()[:, rot].amax(-1) if bool(rot.any()) else torch.zeros(idx.numel())
-            disagree[idx] = diff > math.radians(options.disagreement_deg)
-            better = (out.status == 0) & ((out.cost < cost[idx]) | (status[idx] != 0))
-            sel = idx[better]
-            q_all[sel], cost[sel] = out.q[better], out.cost[better]
-            iters[sel], status[sel] = out.iterations[better], out.status[better]
+            if bool(ok.any()):
+                take(idx[ok], run(idx[ok], qs[ok]), flag=True)
+    if options.rescue and idx_real.numel():
+        fit = torch.sqrt(cost.clamp_min(0))
+        solved = (status == 0) & torch.isfinite(fit)
+        med = torch.full((S,), float("nan"), dtype=dt)
+        for s_ in range(S):  # per-row median: a loop over subjects of one scalar each
+            v = fit.reshape(S, F)[s_][solved.reshape(S, F)[s_]]
+            if v.numel():
+                med[s_] = v.median()
+        thr = options.rescue_factor * med[subj] + 1e-3
+        sus = torch.nonzero(solved & (fit > thr) | (status == 1)).flatten()
+        sus = sus[real.reshape(B)[sus]]
+        if sus.numel():
+            log.info("ik: re-solving %d frame(s) with a fit error far above their trial's", sus.numel())
+            for a in range(0, sus.numel(), chunk):
+                idx = sus[a:a + chunk]
+                for nb in (idx - 1, idx + 1):
+                    inside = (nb >= 0) & (nb < B) & (nb // F == idx // F)
+                    nbc = nb.clamp(0, B - 1)
+                    ok = inside & torch.isfinite(q_all[nbc]).all(-1) & ~torch.isin(nbc, sus)
+                    if bool(ok.any()):
+                        take(idx[ok], run(idx[ok], q_all[nbc[ok]]), flag=True)
+                take(idx, run(idx, zero=True), flag=True)
     q_all[status == 2] = float("nan")
     # residuals at the solution
     ok = torch.isfinite(q_all).all(-1)

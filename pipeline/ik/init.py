@@ -32,12 +32,17 @@ from .structure import IKStructure
 __all__ = ["kabsch", "initial_guess"]
 
 
+def _tiny(t: torch.Tensor) -> float:
+    """Smallest normal number of ``t``'s dtype (1e-300 would underflow to 0 in float32)."""
+    return torch.finfo(t.dtype).tiny
+
+
 def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     """Weighted rigid fit ``Y ~ R P + t``: ``P, Y (B, N, 3)``, ``w (B, N)`` -> ``R (B,3,3), t (B,3), ok (B,)``.
 
     ``ok`` is False where fewer than 3 weighted points or a (near) collinear set.
     """
-    ws = w.sum(1, keepdim=True).clamp_min(1e-300)
+    ws = w.sum(1, keepdim=True).clamp_min(_tiny(w))
     wn = (w / ws).unsqueeze(-1)
     pc = (wn * P).sum(1, keepdim=True)
     yc = (wn * Y).sum(1, keepdim=True)
@@ -50,7 +55,7 @@ def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     t = yc.squeeze(1) - (R @ pc.transpose(1, 2)).squeeze(-1)
     n = (w > 0).sum(1)
     # second singular value of the spread relative to the first: collinear if ~0
-    ok = (n >= 3) & (S[:, 1] > 1e-6 * S[:, 0].clamp_min(1e-300)) & (S[:, 0] > 1e-12)
+    ok = (n >= 3) & (S[:, 1] > 1e-6 * S[:, 0].clamp_min(_tiny(S))) & (S[:, 0] > 1e-12)
     return R, t, ok
 
 
@@ -78,7 +83,7 @@ def davenport(M: torch.Tensor, n1, n2, n3, prefer: torch.Tensor, lo=None, hi=Non
     A = dot(n1, n3) - dot(n2, n3) * dot(n1, n2)
     Bc = dot(n1, torch.linalg.cross(n2, n3))
     T = (n1.unsqueeze(1) @ M @ n3.unsqueeze(-1)).squeeze(-1).squeeze(-1) - dot(n2, n3) * dot(n1, n2)
-    rho = torch.sqrt(A * A + Bc * Bc).clamp_min(1e-300)
+    rho = torch.sqrt(A * A + Bc * Bc).clamp_min(_tiny(A))
     phi = torch.atan2(Bc, A)
     delta = torch.acos((T / rho).clamp(-1.0, 1.0))
     sols = []

@@ -21,6 +21,7 @@ import torch
 
 from ..model.compile import CompiledModel
 from ..model.kinematics import pose
+from .init import _tiny
 from .normal import normal_equations
 from .structure import ik_structure
 
@@ -36,6 +37,7 @@ class LMOptions:
 
     max_iterations: int = 60
     xtol: float = 1e-6  # max |step| in rad/m
+    mtol: float = 2e-5  # RMS marker motion of an accepted step (m): sqrt(step' H step)
     ftol: float = 1e-10  # relative cost decrease
     gtol: float = 1e-12  # max |gradient| (normalised cost units)
     lambda0: float = 1e-3
@@ -70,7 +72,7 @@ def _null_participants(H: torch.Tensor, free: torch.Tensor, tol: float) -> torch
         return out
     dt = H.dtype
     keep = free.to(dt)
-    d = H.diagonal(dim1=1, dim2=2).clamp_min(1e-300).rsqrt() * keep
+    d = H.diagonal(dim1=1, dim2=2).clamp_min(_tiny(H)).rsqrt() * keep
     Hn = H * d.unsqueeze(1) * d.unsqueeze(2) + torch.diag_embed(1.0 - keep)
     L, info = torch.linalg.cholesky_ex(Hn)
     piv = L.diagonal(dim1=1, dim2=2) ** 2
@@ -116,7 +118,7 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
     nobs = (w > 0).sum(1)
     enough = nobs >= opt.min_markers
     wsum = w.sum(1, keepdim=True)
-    wn = torch.where(enough.unsqueeze(1), w / wsum.clamp_min(1e-300), torch.zeros_like(w))
+    wn = torch.where(enough.unsqueeze(1), w / wsum.clamp_min(_tiny(w)), torch.zeros_like(w))
 
     q_out = q0.clone()
     cost_out = torch.full((B,), float("nan"), dtype=dt)
@@ -208,13 +210,16 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
                                                 sel(Dr, e))
         iters += 1
         accept = good & (Et < E)
-        rho = (E - Et) / pred.clamp_min(1e-300)
+        rho = (E - Et) / pred.clamp_min(_tiny(pred))
         # Nielsen: shrink lambda by up to 3x on good agreement, double (and more) on rejection
         factor = torch.clamp(1.0 - (2.0 * rho - 1.0) ** 3, min=1.0 / 3.0)
         lam = torch.where(accept, lam * factor, lam * nu)
         nu = torch.where(accept, torch.full_like(nu, 2.0), nu * 2.0)
         dE = E - Et
-        conv = tiny | (accept & ((step.abs().amax(-1) <= opt.xtol) | (dE <= opt.ftol * E)))
+        # marker motion the step caused (weighted RMS, m): undetermined directions move no marker
+        mstep = torch.sqrt((step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n).clamp_min(0))
+        conv = tiny | (accept & ((step.abs().amax(-1) <= opt.xtol) | (dE <= opt.ftol * E)
+                                 | (mstep <= opt.mtol)))
         q = torch.where(accept.unsqueeze(-1), qt, q)
         rej = ~accept
         if bool(rej.any()):  # rejections are rare: patch those rows back instead of copying all

@@ -117,8 +117,8 @@ def test_noise_free_frames_are_recovered(toy):
     y = fk(toy, q).markers
     r = solve_ik(toy, y)
     assert bool(r.converged.all())
-    assert float(r.rms.max()) < 1e-7
-    assert float((r.coordinates[0, :, 6:] - q[:, 6:]).abs().max()) < math.radians(1e-4)
+    assert float(r.rms.max()) < 1e-6  # the last accepted step moved markers < mtol = 0.02 mm
+    assert float((r.coordinates[0, :, 6:] - q[:, 6:]).abs().max()) < math.radians(1e-3)
 
 
 def test_batched_equals_per_subject_and_order_invariant(toy):
@@ -198,8 +198,8 @@ def test_warm_start_never_worse_and_flags_disagreement(toy):
     q = random_poses(toy, 400, 8)
     y = fk(toy, q).markers
     mask = torch.rand(400, len(toy.markers), generator=g) > 0.3
-    cold = solve_ik(toy, y, mask)
-    warm = solve_ik(toy, y, mask, options=IKOptions(warm_start=True))
+    cold = solve_ik(toy, y, mask, options=IKOptions(rescue=False))
+    warm = solve_ik(toy, y, mask, options=IKOptions(warm_start=True, rescue=False))
     assert int(warm.init_disagreement.sum()) > 0
     ok = torch.isfinite(cold.cost) & torch.isfinite(warm.cost)
     assert bool((warm.cost[ok] <= cold.cost[ok] + 1e-12).all())

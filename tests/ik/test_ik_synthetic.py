@@ -235,12 +235,21 @@ def test_noisy_errors_within_what_the_noise_implies(noisy_body):
     assert wh(ALPHA / 2) < d2 < wh(1 - ALPHA / 2), (d2, N)
 
 
-@pytest.mark.xfail(strict=True, reason="cold start: the left arm starts at the T-pose default and, "
-                   "with this frame's dropouts, LM ends with the arm over the head (local minimum)")
 def test_arms_down_frame_with_dropouts_fits_exactly():
+    """Frame 90: both elbow markers dropped; from the T-pose default LM used to end with the
+    left arm over the head (8.7 mm RMS on noise-free markers).  The rescue pass re-solves
+    frames whose fit is far worse than their trial's from the neighbours and from the
+    anatomical zero pose."""
     o = dataclasses.replace(BASE, noise_mm=0.0, dropout=0.2)
     sj = make_subjects("full_body", 2, 8, options=o)
     tr = sj.motions[0]
-    res = solve_ik(sj.compiled, tr.clean[1:2, 90:91], tr.mask[1:2, 90:91], scale=sj.scale[1:2],
+    win = slice(80, 101)
+    res = solve_ik(sj.compiled, tr.clean[1:2, win], tr.mask[1:2, win], scale=sj.scale[1:2],
                    offsets=sj.offsets[1:2])
-    assert float(res.rms) < 1e-6        # noise-free targets: the true pose fits them exactly
+    assert float(res.rms[0, 10]) < 1e-6  # noise-free targets: the true pose fits them exactly
+    assert float(res.rms[res.status == 0].max()) < 1e-6
+    from pipeline.ik import IKOptions
+
+    plain = solve_ik(sj.compiled, tr.clean[1:2, 90:91], tr.mask[1:2, 90:91], scale=sj.scale[1:2],
+                     offsets=sj.offsets[1:2], options=IKOptions(rescue=False))
+    assert float(plain.rms) > 1e-3  # without the rescue the local minimum is still there
