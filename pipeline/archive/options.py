@@ -1,8 +1,8 @@
 """``RunOptions``: the archive runner's settings (run-config section ``[run]``).
 
 Keys that change results (model, formats, IK settings) enter every session's
-fingerprint; keys that only change speed (``batch_size``, ``jobs``,
-``threads``, ``progress_seconds``) do not (see :data:`SPEED_KEYS`).
+fingerprint; keys that cannot change an output file (``batch_size``, ``jobs``,
+``threads``, ``progress_seconds``, ``fingerprint``) do not (:data:`SPEED_KEYS`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ __all__ = ["RunOptions", "SPEED_KEYS"]
 
 _FORMATS = ("mot", "sto", "simm")
 #: [run] keys that cannot change any output file
-SPEED_KEYS = frozenset({"batch_size", "jobs", "threads", "progress_seconds"})
+SPEED_KEYS = frozenset({"batch_size", "jobs", "threads", "progress_seconds", "fingerprint"})
 
 
 def _at_least(n: int):

@@ -31,7 +31,7 @@ from ..config import Config, config_from_dict, load_config
 from ..errors import PipelineError, SolverError
 from .discover import FoundSession
 
-__all__ = ["WorkItem", "RunContext", "Outcome", "process_batch", "error_record"]
+__all__ = ["WorkItem", "RunContext", "Outcome", "process_batch", "error_record", "error_text"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ def error_record(stage: str, e: BaseException) -> dict:
     return rec
 
 
-def _error_text(name: str, folder: Path, err: dict) -> str:
+def error_text(name: str, folder: Path, err: dict) -> str:
     lines = [f"session: {name}", f"folder:  {folder}", f"stage:   {err['stage']}",
              f"error:   {err['type']}: {err['message']}"]
     for k in ("path", "line", "marker", "fix"):
@@ -141,7 +141,7 @@ class _Batch:
         log = _LOG.error if isinstance(e, PipelineError) else _LOG.exception
         log("%s: failed (%s): %s", it.name, stage, e)
         staged = staged or self.stage(it.name)
-        atomic_write_text(staged / "error.txt", _error_text(it.name, it.found.folder, err))
+        atomic_write_text(staged / "error.txt", error_text(it.name, it.found.folder, err))
         o = outcome or Outcome(it.name, "failed", str(staged),
                                subject=None if it.found.session is None else it.found.session.subject)
         o.status, o.staged, o.error = "failed", str(staged), err
@@ -274,9 +274,18 @@ def process_batch(items: Sequence[WorkItem], ctx: RunContext,
     return [b.outcomes[it.name] for it in items]
 
 
-def _worker_init(threads: int) -> None:
-    """Worker-process start: own torch thread count (intra-op threads slow small ops)."""
+def _worker_init(threads: int, log_path: str | None = None) -> None:
+    """Worker-process start: own torch thread count (intra-op threads slow small ops) and
+    INFO logging into the run's ``run.log`` (appends of whole lines from several processes)."""
     import torch
 
     if threads > 0:
         torch.set_num_threads(threads)
+    if log_path is not None:
+        h = logging.FileHandler(log_path, encoding="utf-8")
+        h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s [worker %(process)d]: "
+                                         "%(message)s"))
+        lg = logging.getLogger("pipeline")
+        lg.addHandler(h)
+        lg.setLevel(logging.INFO)
+        lg.propagate = False          # the console is the main process's

@@ -30,11 +30,12 @@ from typing import Sequence
 
 from .. import __version__
 from ..errors import SessionError
-from ..report.atomic import STAGING, clean_staging, commit_folder
+from ..report.atomic import STAGING, atomic_write_text, clean_staging, commit_folder, staging_folder
 from .discover import FoundSession, discover_archive
 from .manifest import Manifest, config_hash, file_entry, fingerprint
 from .options import SPEED_KEYS, RunOptions
-from .process import Outcome, RunContext, WorkItem, _worker_init, error_record, process_batch
+from .process import (Outcome, RunContext, WorkItem, _worker_init, error_record, error_text,
+                      process_batch)
 from .progress import Progress
 
 __all__ = ["run_archive", "RunSummary", "plan_archive", "RUN_LOG"]
@@ -151,39 +152,60 @@ def _batches(items: list[WorkItem], size: int) -> list[list[WorkItem]]:
     return [items[i:i + size] for i in range(0, len(items), size)]
 
 
-def _run_pool(batches, ctx: RunContext, jobs: int, threads: int, commit) -> None:
-    """Batches in ``jobs`` worker processes; a batch whose worker died is retried one session
-    at a time in a fresh pool, and a session that kills a worker again is failed."""
-    pending = [(b, False) for b in batches]
+def _pool(jobs: int, threads: int, log_path: Path) -> cf.ProcessPoolExecutor:
     mp = multiprocessing.get_context("spawn")   # no fork of a process holding torch threads
-    while pending:
-        broken: list[tuple[list[WorkItem], bool]] = []
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp, initializer=_worker_init,
-                                    initargs=(threads,)) as pool:
-            futures = {pool.submit(process_batch, b, ctx): (b, single) for b, single in pending}
-            try:
-                for fut in cf.as_completed(futures):
-                    b, single = futures[fut]
-                    try:
-                        outcomes = fut.result()
-                    except cf.process.BrokenProcessPool:
-                        broken.append((b, single))
-                        continue
-                    for item, o in zip(b, outcomes):
-                        commit(item, o)
-            except KeyboardInterrupt:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-        pending = []
-        for b, single in broken:
-            if single:
-                it = b[0]
-                e = SessionError("the worker process died while processing this session "
-                                 "(killed, or out of memory?)", path=it.found.folder,
-                                 fix="run it alone with --jobs 1 -v, or lower [run] batch_size")
-                commit(it, Outcome(it.name, "failed", None, error=error_record("worker", e)))
-            else:
-                pending += [([it], True) for it in b]
+    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp, initializer=_worker_init,
+                                  initargs=(threads, str(log_path)))
+
+
+def _worker_died(ctx: RunContext, it: WorkItem) -> Outcome:
+    e = SessionError("the worker process died while processing this session (killed, or out of "
+                     "memory?)", path=it.found.folder,
+                     fix="run it alone with --jobs 1 -v, or lower [run] batch_size")
+    err = error_record("worker", e)
+    staged = staging_folder(ctx.out_dir, it.name)
+    atomic_write_text(staged / "error.txt", error_text(it.name, it.found.folder, err))
+    return Outcome(it.name, "failed", str(staged), error=err)
+
+
+def _run_pool(batches, ctx: RunContext, jobs: int, threads: int, commit, log_path: Path) -> None:
+    """Batches in ``jobs`` worker processes.
+
+    A dead worker breaks the whole pool, so every batch without a result is then redone one
+    session at a time in a one-worker pool: sessions run in submission order there, so the
+    first one without a result when that pool breaks is the one that killed it (failed,
+    stage ``worker``); the sessions after it are queued again.
+    """
+    singles: list[WorkItem] = []
+    with _pool(jobs, threads, log_path) as pool:
+        futures = {pool.submit(process_batch, b, ctx): b for b in batches}
+        try:
+            for fut in cf.as_completed(futures):
+                try:
+                    outcomes = fut.result()
+                except cf.process.BrokenProcessPool:
+                    singles += futures[fut]
+                    continue
+                for item, o in zip(futures[fut], outcomes):
+                    commit(item, o)
+        except KeyboardInterrupt:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+    order = {it.name: k for k, b in enumerate(batches) for it in b}
+    singles.sort(key=lambda it: order[it.name])
+    while singles:
+        _LOG.warning("a worker process died; redoing %d session(s) one at a time", len(singles))
+        with _pool(1, threads, log_path) as pool:
+            futs = [(it, pool.submit(process_batch, [it], ctx)) for it in singles]
+            rest: list[WorkItem] = []
+            for k, (it, fut) in enumerate(futs):
+                try:
+                    commit(it, fut.result()[0])
+                except cf.process.BrokenProcessPool:
+                    commit(it, _worker_died(ctx, it))
+                    rest = [x for x, f in futs[k + 1:]]
+                    break
+        singles = rest
 
 
 def run_archive(roots: Sequence[str | Path], out: str | Path, *, config: str | Path | None = None,
@@ -264,7 +286,8 @@ def run_archive(roots: Sequence[str | Path], out: str | Path, *, config: str | P
             old_threads = _set_threads(options.threads)
             try:
                 if options.jobs > 1 and len(batches) > 1:
-                    _run_pool(batches, ctx, min(options.jobs, len(batches)), options.threads, commit)
+                    _run_pool(batches, ctx, min(options.jobs, len(batches)), options.threads, commit,
+                              out / RUN_LOG)
                 else:
                     for b in batches:
                         for item, o in zip(b, process_batch(b, ctx, progress=prog.add_frames)):

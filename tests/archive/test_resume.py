@@ -99,7 +99,7 @@ def test_interrupt_while_writing_leaves_nothing_trusted(small_archive, tmp_path,
     monkeypatch.setattr(subject_files, "write_ik_outputs", real)
     s = run_archive([small_archive], out)
     assert (s.processed, s.skipped, s.done) == (1, 1, 1)
-    assert not list((out / ".staging").iterdir())
+    assert not (out / ".staging").exists()                            # cleaned, then removed
     assert read_motion(out / "S02" / "S02_walk01.mot").values.shape[0] == 25
 
 
@@ -131,3 +131,21 @@ def test_worker_processes_give_the_same_results(small_archive, tmp_path):
         b = read_motion(tmp_path / "two" / name / f"{name}_walk01.mot")
         # batch of 2 vs 1 subject per batch: frames are solved independently
         np.testing.assert_allclose(a.values, b.values, atol=1e-6)
+
+
+def _dies_on_s02(items, ctx):
+    """Stands in for process_batch in a worker: the S02 worker is killed (os._exit)."""
+    from pipeline.archive.process import process_batch
+
+    if any(it.name == "S02" for it in items):
+        os._exit(9)
+    return process_batch(items, ctx)
+
+
+def test_a_dying_worker_fails_only_its_session(small_archive, tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "process_batch", _dies_on_s02)
+    s = run_archive([small_archive], tmp_path / "out", overrides={"run": {"jobs": 2, "batch_size": 1}})
+    assert s.failed == ["S02"] and s.done == 1
+    err = Manifest.open(tmp_path / "out").sessions["S02"]["error"]
+    assert err["stage"] == "worker" and "died" in err["message"]
+    assert "worker process died" in (tmp_path / "out" / "S02" / "error.txt").read_text()

@@ -63,7 +63,7 @@ def test_every_file_is_written(big_run):
         assert have == want, name
         assert set(rec[name]["outputs"]) == want
         assert rec[name]["frames"] == sum(pd.read_csv(out / name / "ik_summary.csv")["frames"])
-    assert not list((out / ".staging").iterdir()) if (out / ".staging").exists() else True
+    assert not (out / ".staging").exists()
     assert {p.name for p in (out / "qc").iterdir()} >= {"flags.csv", "sessions.csv", "marker_offsets.csv",
                                                          "missing.csv", "asymmetry.csv"}
     log = (out / "run.log").read_text()
