@@ -92,7 +92,9 @@ def render_report(out_dir: str | Path, qc: QCResult) -> str:
                  if (out / r["session"] / f).is_file()]
         return " ".join(links)
 
-    failed = s[s["status"] != "done"][["session", "stage", "error", "fix", "error_path", "error_marker"]]
+    failed = s[s["status"] != "done"][["session", "stage", "error", "fix", "error_path", "error_marker"]].copy()
+    # a PipelineError's text already ends in "-- fix: ..."; show the fix column only otherwise
+    failed["fix"] = [None if "-- fix:" in str(e) else f for e, f in zip(failed["error"], failed["fix"])]
     fl = qc.flags[["severity", "check", "session", "trial", "marker", "value", "unit", "z", "threshold",
                    "message"]] if len(qc.flags) else qc.flags
     sess = s[["session", "status", "subject", "trials", "frames", "fit_rms_mm", "ik_rms_mm", "warnings",
