@@ -130,9 +130,7 @@ def _valid_names(model: Model, path: Path) -> tuple[Model, dict[str, str], list[
         if not new:
             raise ModelError(f"{what} with an empty name", path=path)
         if new != name:
-            renamed[name] = new
-            warnings.append(f"{what} {name!r} written as {new!r} (OpenSim forbids "
-                            "whitespace and \\ / * + in names)")
+            renamed[name] = new  # reported once by write_osim (INFO) and on the result
         if new in table.values() and table.get(name) != new:
             raise ModelError(f"{what} names {name!r} and another one both become {new!r}",
                              path=path, fix="rename one of them")
@@ -316,6 +314,9 @@ def write_osim(model: Model, path: str | Path, *, scale=None, offsets=None,
     log = logging.getLogger(__name__)
     for w in warnings:
         log.warning("%s: %s", p, w)
+    if renamed:  # expected for names with spaces; recorded on the result, not worth a warning
+        log.info("%s: %d name(s) written with '_' for characters OpenSim forbids: %s", p,
+                 len(renamed), ", ".join(f"{a!r}->{b!r}" for a, b in renamed.items()))
     return OsimWriteResult(p, dependent, tuple(links), renamed, tuple(warnings))
 
 

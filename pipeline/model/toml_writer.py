@@ -275,6 +275,9 @@ def write_toml_model(model: Model, path: str | os.PathLike[str], *, angle_unit: 
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a model file is a normal file
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

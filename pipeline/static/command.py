@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ..config import load_config
 from ..errors import PipelineError
+from ..report.subject_files import atomic_write_text, write_static_outputs
 
 HELP = "static trials -> joint centres, scale factors, scaled models (per session folder)"
 
@@ -32,30 +33,13 @@ def add_arguments(p) -> None:
     p.add_argument("--config", help="run configuration TOML ([session], [static])")
 
 
-def _report_text(rep: dict, input_warnings) -> str:
-    lines = [f"subject: {rep['subject']}", f"static:  {rep['static']}", f"model:   {rep['model']}"]
-    if not rep["ok"]:
-        lines.append(f"ERROR: {rep['error']}")
-    else:
-        lines.append("components: " + ", ".join(f"{c} {'yes' if v else 'no'}"
-                                                for c, v in rep["components"].items()))
-        lines.append("joint centres: " + ", ".join(f"{j} {m}" for j, m in rep["joint_centres"].items()))
-        lines.append(f"free coordinates: {rep['free_coordinates']}")
-        lines.append(f"static fit RMS: {1000 * rep['fit_rms_m']:.2f} mm")
-        lines.append(f"personalised markers: {len(rep['personalised_markers'])}")
-        lines += [f"note: {n}" for n in rep["notes"]]
-    lines += [f"warning: {w}" for w in rep.get("warnings", [])]
-    lines += [f"input: {w}" for w in input_warnings]
-    return "\n".join(lines) + "\n"
-
-
 def _write_failure(out: Path, name: str, static, err: PipelineError) -> None:
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     rep = {"subject": name, "static": None if static is None else str(static), "model": None,
            "ok": False, "error": str(err)}
-    (folder / "static_report.json").write_text(json.dumps(rep, indent=2) + "\n", encoding="utf-8")
-    (folder / "static_report.txt").write_text(f"subject: {name}\nERROR: {err}\n", encoding="utf-8")
+    atomic_write_text(folder / "static_report.json", json.dumps(rep, indent=2) + "\n")
+    atomic_write_text(folder / "static_report.txt", f"subject: {name}\nERROR: {err}\n")
 
 
 def run(args) -> int:
@@ -91,19 +75,10 @@ def run(args) -> int:
         result = process_static(batch, model, options=options)
         for s, subject in enumerate(result.subjects):
             folder = out / subject
-            folder.mkdir(parents=True, exist_ok=True)
-            rep = result.report(s)
-            rep["input_warnings"] = list(batch.warnings[s])
-            if bool(result.ok[s]):
-                result.scale_factors(s).to_csv(folder / "scale_factors.csv", index=False)
-                result.joint_centers(s).to_csv(folder / "joint_centers.csv", index=False)
-                result.markers(s).to_csv(folder / "markers.csv", index=False)
-                result.write_osim(s, folder / f"{subject}_scaled.osim")
-                result.write_toml(s, folder / f"{subject}_scaled.toml")
-            else:
+            # the same writer as `mocap run` (pipeline.report.subject_files)
+            write_static_outputs(result, s, folder, input_warnings=batch.warnings[s])
+            if not bool(result.ok[s]):
                 failed += 1
                 print(f"mocap static: {subject}: error: {result.errors[s]}", file=sys.stderr)
-            (folder / "static_report.json").write_text(json.dumps(rep, indent=2) + "\n", encoding="utf-8")
-            (folder / "static_report.txt").write_text(_report_text(rep, batch.warnings[s]), encoding="utf-8")
             log.info("%s: written to %s", subject, folder)
     return 1 if failed else 0
