@@ -42,6 +42,9 @@ register_section("qc", {
     "max_gap_s": Key("float", "flag a gap longer than this (s) in a motion trial", check=_positive),
     "max_asymmetry": Key("float", "flag left/right scale factors differing by more than this fraction "
                                   "of their mean (0.05 = 5 %)", check=_positive),
+    "max_rigid_change_mm": Key("float", "flag a marker whose distances to markers on the same rigid "
+                                        "body change by more than this (mm) between the static and a "
+                                        "motion trial (it was moved after the static)", check=_positive),
 }, doc="dataset QC thresholds (mocap run / mocap qc)")
 
 
@@ -58,6 +61,7 @@ class QCOptions:
     max_missing_fraction: float = 0.2
     max_gap_s: float = 0.5
     max_asymmetry: float = 0.05
+    max_rigid_change_mm: float = 15.0
 
     @staticmethod
     def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "QCOptions":

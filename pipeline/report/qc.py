@@ -34,6 +34,7 @@ import pandas as pd
 from .atomic import atomic_write
 from .options import QCOptions
 from .qc_checks import (FLAG_COLUMNS, asymmetry_check, failed_flags, ik_residual_check,
+                        rigidity_check,
                         joint_centre_methods, missing_check, offset_check, static_residual_check)
 from .subject_files import CSV_FLOAT
 
@@ -41,8 +42,8 @@ __all__ = ["QCResult", "compute_qc", "write_qc", "load_sessions_table", "QC_DIR"
 
 _LOG = logging.getLogger(__name__)
 QC_DIR = "qc"
-_CHECK_ORDER = ["session_failed", "marker_offset", "static_residual", "ik_residual", "missing_data",
-                "asymmetry"]
+_CHECK_ORDER = ["session_failed", "marker_offset", "marker_moved", "static_residual", "ik_residual",
+                "missing_data", "asymmetry"]
 SESSION_COLUMNS = ["session", "status", "subject", "folder", "stage", "error", "error_path",
                    "error_marker", "fix", "trials", "frames", "warnings", "seconds", "fit_rms_mm",
                    "ik_rms_mm", "flags"]
@@ -133,7 +134,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     """Every QC table of the run in ``out_dir`` (see the module docstring)."""
     out = Path(out_dir)
     sessions, run = load_sessions_table(out)
-    mk, sc, jc, ms, ik = [], [], [], [], []
+    mk, sc, jc, ms, ik, rg = [], [], [], [], [], []
     fit, ikrms = {}, {}
     for r in sessions[sessions["status"] == "done"].itertuples(index=False):
         folder = out / r.session
@@ -146,7 +147,8 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         markers = _read_csv(folder / "markers.csv")
         if markers is not None:
             mk.append(markers.assign(**tag, static=static))
-        for lst, name in ((sc, "scale_factors.csv"), (jc, "joint_centers.csv"), (ms, "missing_data.csv")):
+        for lst, name in ((sc, "scale_factors.csv"), (jc, "joint_centers.csv"), (ms, "missing_data.csv"),
+                          (rg, "rigidity.csv")):
             df = _read_csv(folder / name)
             if df is not None:
                 lst.append(df.assign(**tag))
@@ -164,7 +166,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     def cat(parts):
         return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
-    markers_all, scales_all, joints_all, missing_all, ik_all = map(cat, (mk, sc, jc, ms, ik))
+    markers_all, scales_all, joints_all, missing_all, ik_all, rigid_all = map(cat, (mk, sc, jc, ms, ik, rg))
     opts = options
     per, stats, f_off = offset_check(markers_all if len(scales_all) else markers_all.iloc[0:0],
                                      scales_all, opts)
@@ -172,8 +174,9 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     ikr, f_ik = ik_residual_check(ik_all, opts)
     mis, f_mis = missing_check(missing_all, opts)
     asy, f_asy = asymmetry_check(scales_all, opts)
+    rig, f_rig = rigidity_check(rigid_all, opts)
     methods = joint_centre_methods(joints_all)
-    parts = [x for x in (failed_flags(sessions), f_off, f_res, f_ik, f_mis, f_asy) if len(x)]
+    parts = [x for x in (failed_flags(sessions), f_off, f_rig, f_res, f_ik, f_mis, f_asy) if len(x)]
     flags = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=FLAG_COLUMNS)
     if len(flags):
         flags["_o"] = flags["check"].map({c: i for i, c in enumerate(_CHECK_ORDER)})
@@ -188,6 +191,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     sessions["flags"] = sessions["session"].map(counts).fillna(0).astype(int)
     tables = {"flags": flags, "sessions": sessions, "marker_offsets": per, "offset_stats": stats,
               "static_residuals": res, "ik_residuals": ikr, "missing": mis, "asymmetry": asy,
+              "moved_markers": rig,
               "joint_centre_methods": methods}
     return QCResult(tables, run)
 

@@ -21,7 +21,8 @@ import pandas as pd
 from .options import QCOptions
 
 __all__ = ["FLAG_COLUMNS", "offset_check", "static_residual_check", "ik_residual_check",
-           "missing_check", "asymmetry_check", "joint_centre_methods", "failed_flags"]
+           "missing_check", "asymmetry_check", "rigidity_check", "joint_centre_methods",
+           "failed_flags"]
 
 FLAG_COLUMNS = ["severity", "check", "session", "subject", "trial", "marker", "keyword", "segment",
                 "value", "unit", "dataset_median", "deviation_mm", "z", "threshold", "message"]
@@ -269,3 +270,48 @@ def failed_flags(sessions: pd.DataFrame) -> pd.DataFrame:
             "deviation_mm": np.nan, "z": np.nan, "threshold": np.nan,
             "message": f"{r.session}: {r.status} at {r.stage}: {r.error}{fix}"})
     return _flags(rows)
+
+
+def rigidity_check(rig: pd.DataFrame, opts: QCOptions):
+    """Markers moved after the static -> ``(table, flags)``.
+
+    ``rig``: per session rows of ``rigidity.csv`` (trial, body, marker_a, marker_b, static_mm,
+    trial_mm, change_mm).  A pair changing by more than ``max_rigid_change_mm`` implicates both
+    markers; on a body with three or more markers the one in most such pairs is the one that
+    moved (one flag per session, trial and marker).
+    """
+    cols = ["session", "subject", "trial", "body", "marker", "pairs", "changed_pairs",
+            "max_change_mm", "flagged"]
+    if not len(rig):
+        return pd.DataFrame(columns=cols), _flags([])
+    thr = opts.max_rigid_change_mm
+    r = rig.assign(bad=rig["change_mm"].abs() > thr)
+    long = pd.concat([r.rename(columns={"marker_a": "marker", "marker_b": "other"}),
+                      r.rename(columns={"marker_b": "marker", "marker_a": "other"})],
+                     ignore_index=True)
+    g = long.groupby(["session", "subject", "trial", "body", "marker"], sort=True)
+    t = g.agg(pairs=("bad", "size"), changed_pairs=("bad", "sum"),
+              max_change_mm=("change_mm", lambda v: v.abs().max())).reset_index()
+    # within a body, flag the marker(s) in the most changed pairs; a tie (e.g. one changed pair)
+    # flags both ends: one of them moved
+    top = t.groupby(["session", "trial", "body"])["changed_pairs"].transform("max")
+    t["flagged"] = (t["changed_pairs"] > 0) & (t["changed_pairs"] == top)
+    rows = []
+    for x in t[t["flagged"]].itertuples(index=False):
+        others = long[(long["session"] == x.session) & (long["trial"] == x.trial)
+                      & (long["marker"] == x.marker) & long["bad"]]
+        worst = others.loc[others["change_mm"].abs().idxmax()]
+        rows.append({
+            "severity": "warning", "check": "marker_moved", "session": x.session,
+            "subject": x.subject, "trial": x.trial, "marker": x.marker, "keyword": None,
+            "segment": x.body, "value": float(worst["change_mm"]), "unit": "mm",
+            "dataset_median": float(worst["static_mm"]), "deviation_mm": float(worst["change_mm"]),
+            "z": np.nan, "threshold": thr,
+            "message": (f"{x.session}: {x.marker} seems to have moved between the static and "
+                        f"{x.trial}: its distance to {int(x.changed_pairs)} of {int(x.pairs)} "
+                        f"marker(s) on the same rigid body ({x.body}) changed, up to "
+                        f"{worst['change_mm']:+.0f} mm (to {worst['other']}: "
+                        f"{worst['static_mm']:.0f} -> {worst['trial_mm']:.0f} mm). Markers must not "
+                        "move after the static: re-record the static, or check whether it was "
+                        "re-stuck, swapped or mislabelled.")})
+    return t[cols].reset_index(drop=True), _flags(rows)

@@ -24,6 +24,7 @@ from typing import Sequence
 
 from ..io.ik_files import safe_stem, unique_stems, write_ik_outputs
 from .atomic import atomic_write, atomic_write_text
+from .rigidity import rigidity_table
 from .tables import ik_summary_table, missing_data_from_batch, subject_rows
 
 __all__ = ["write_static_outputs", "write_subject_outputs", "static_report_text", "STATIC_FILES",
@@ -110,4 +111,5 @@ def write_subject_outputs(scaled, ik_results: Sequence, batch, s: int, folder: s
         stem_of[t] = stem
     written.append(_csv(ik_summary_table(ik_results, s, names, files, stem_of), folder / "ik_summary.csv"))
     written.append(_csv(missing_data_from_batch(batch, s), folder / "missing_data.csv"))
+    written.append(_csv(rigidity_table(scaled, batch, s), folder / "rigidity.csv"))
     return written
