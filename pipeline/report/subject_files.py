@@ -36,7 +36,7 @@ STATIC_FILES = ("scale_factors.csv", "joint_centers.csv", "markers.csv", "static
 #: float format of every CSV we write (10 significant digits: far below any tolerance)
 CSV_FLOAT = "%.10g"
 _RESERVED = ("scale_factors", "joint_centers", "markers", "static_report", "ik_summary",
-             "missing_data", "error")
+             "missing_data", "rigidity", "error")
 
 
 def _csv(df, path: Path) -> Path:

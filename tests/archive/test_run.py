@@ -15,7 +15,7 @@ from pipeline.synth import read_truth
 
 DONE = ["S01", "S02", "S03", "S04", "S05", "S07"]
 STATIC = {"scale_factors.csv", "joint_centers.csv", "markers.csv", "static_report.json",
-          "static_report.txt", "ik_summary.csv", "missing_data.csv"}
+          "static_report.txt", "ik_summary.csv", "missing_data.csv", "rigidity.csv"}
 
 
 def _records(out):
