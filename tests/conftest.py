@@ -8,7 +8,20 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("MOCAP_SHARED", ROOT.parent / "shared")).resolve()
+
+
+def _find_shared() -> Path:
+    """``$MOCAP_SHARED``, else the first ``shared/`` with a ``data/`` folder next to the
+    repository or one of its parents (CI may clone into a deeper folder)."""
+    if os.environ.get("MOCAP_SHARED"):
+        return Path(os.environ["MOCAP_SHARED"]).resolve()
+    for base in ROOT.parents:
+        if (base / "shared" / "data").is_dir():
+            return (base / "shared").resolve()
+    return (ROOT.parent / "shared").resolve()
+
+
+SHARED = _find_shared()
 DATA = SHARED / "data"
 REFERENCE = SHARED / "reference"
 
