@@ -29,7 +29,7 @@ from typing import Any, Callable, Mapping
 
 from .errors import ConfigError
 
-__all__ = ["Key", "Section", "Config", "register_section", "registered_sections",
+__all__ = ["Key", "Section", "Config", "register_section", "registered_sections", "options_from_dict",
            "load_config", "config_from_dict", "DEFAULT_CONFIG", "SECTION_PROVIDERS"]
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
@@ -222,3 +222,30 @@ def _defaults(names: frozenset[str]) -> Config:
             fallback.setdefault(sname, {})[k] = sec.keys[k].default
     return _merge(base, fallback, "<schema defaults>") if fallback else base
 
+
+
+def options_from_dict(cls, section: str, d: Mapping[str, Any], *, source: str | None = None,
+                      convert: Mapping[str, Any] | None = None):
+    """Build the frozen options dataclass ``cls`` from a ``[section]`` table.
+
+    Unknown keys, wrong arguments and the class's own validation errors become one
+    :class:`ConfigError` naming the section, the file and the allowed keys.
+    ``convert`` maps a key to a function applied to its value first (e.g. ``tuple``).
+    """
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - known
+    if unknown:
+        raise ConfigError(f"[{section}] unknown key(s) {sorted(unknown)}", path=source,
+                          fix=f"allowed keys: {sorted(known)}")
+    values = dict(d)
+    for key, fn in (convert or {}).items():
+        if key in values:
+            values[key] = fn(values[key])
+    try:
+        return cls(**values)
+    except TypeError as e:
+        raise ConfigError(f"[{section}] {e}", path=source) from None
+    except ConfigError as e:
+        raise ConfigError(e.message, path=source, fix=e.fix) from None

@@ -7,10 +7,10 @@ fingerprint; keys that cannot change an output file (``batch_size``, ``jobs``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Mapping
 
-from ..config import Config, Key, register_section
+from ..config import Config, Key, register_section, options_from_dict
 from ..errors import ConfigError
 
 __all__ = ["RunOptions", "SPEED_KEYS"]
@@ -81,15 +81,7 @@ class RunOptions:
 
     @staticmethod
     def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "RunOptions":
-        known = {f.name for f in fields(RunOptions)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"[run] unknown key(s) {sorted(unknown)}", path=source,
-                              fix=f"allowed keys: {sorted(known)}")
-        d = dict(d)
-        if "formats" in d:
-            d["formats"] = tuple(d["formats"])
-        return RunOptions(**d)
+        return options_from_dict(RunOptions, "run", d, source=source, convert={"formats": tuple})
 
     @staticmethod
     def from_config(config: Config) -> "RunOptions":

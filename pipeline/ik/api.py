@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Mapping
 
 import torch
@@ -81,15 +81,9 @@ class IKOptions:
 
     @staticmethod
     def from_dict(d: Mapping, *, source: str | None = None) -> "IKOptions":
-        known = {f.name for f in fields(IKOptions)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"[ik] unknown key(s) {sorted(unknown)}", path=source,
-                              fix=f"allowed keys: {sorted(known)}")
-        try:
-            return IKOptions(**dict(d))
-        except TypeError as e:
-            raise ConfigError(f"[ik] {e}", path=source) from None
+        from ..config import options_from_dict
+
+        return options_from_dict(IKOptions, "ik", d, source=source)
 
     @property
     def torch_dtype(self) -> torch.dtype:

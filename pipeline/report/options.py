@@ -6,10 +6,10 @@ type; the QC converts once.  Defaults live in ``configs/default.toml``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Mapping
 
-from ..config import Config, Key, register_section
+from ..config import Config, Key, register_section, options_from_dict
 from ..errors import ConfigError
 
 __all__ = ["QCOptions"]
@@ -65,12 +65,7 @@ class QCOptions:
 
     @staticmethod
     def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "QCOptions":
-        known = {f.name for f in fields(QCOptions)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"[qc] unknown key(s) {sorted(unknown)}", path=source,
-                              fix=f"allowed keys: {sorted(known)}")
-        return QCOptions(**dict(d))
+        return options_from_dict(QCOptions, "qc", d, source=source)
 
     @staticmethod
     def from_config(config: Config) -> "QCOptions":

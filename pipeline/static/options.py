@@ -8,10 +8,10 @@ and is listed in :data:`pipeline.config.SECTION_PROVIDERS`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Mapping
 
-from ..config import Config, Key, register_section
+from ..config import Config, Key, register_section, options_from_dict
 from ..errors import ConfigError
 
 __all__ = ["StaticOptions", "HIP_METHODS"]
@@ -92,15 +92,7 @@ class StaticOptions:
     @staticmethod
     def from_dict(d: Mapping[str, Any], *, source: str | None = None) -> "StaticOptions":
         """From a ``[static]`` table; unknown keys raise :class:`ConfigError`."""
-        known = {f.name for f in fields(StaticOptions)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"[static] unknown key(s) {sorted(unknown)}", path=source,
-                              fix=f"allowed keys: {sorted(known)}")
-        try:
-            return StaticOptions(**dict(d))
-        except ConfigError as e:
-            raise ConfigError(e.message, path=source) from None
+        return options_from_dict(StaticOptions, "static", d, source=source)
 
     @staticmethod
     def from_config(config: Config) -> "StaticOptions":
