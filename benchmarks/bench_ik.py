@@ -287,6 +287,15 @@ def full_body(quick: bool, tmp: Path):
     return out
 
 
+def _vm_hwm_kib() -> int:
+    """Peak resident set of this process (KiB) from /proc: ``ru_maxrss`` would include the
+    parent's peak, since Linux keeps it across exec."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # pragma: no cover - not Linux
+
+
 def scaling_child(frames: int, subjects: int, dtype: str) -> None:
     """Run in a fresh process: one solve of ``frames`` total frames; print JSON with peak RSS."""
     tune_malloc()
@@ -308,12 +317,12 @@ def scaling_child(frames: int, subjects: int, dtype: str) -> None:
     Mt = mask.repeat(reps, 1)[:per].unsqueeze(0).repeat(subjects, 1, 1)
     g = torch.Generator().manual_seed(0)
     scale = 1 + 0.05 * torch.randn(subjects, len(model.segments), 3, generator=g, dtype=torch.float64)
-    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    base_rss = _vm_hwm_kib()
     t0 = time.perf_counter()
     r = solve_ik(model, Yt, Mt, scale=scale, weights=w, coordinate_tasks=tasks,
                  options=IKOptions(dtype=dtype))
     sec = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak = _vm_hwm_kib()
     print(json.dumps({"case": f"scaling_{subjects}subj", "tool": f"ours_{dtype}", "frames": per * subjects,
                       "subjects": subjects, "coordinates": len(model.coordinates),
                       "markers": int((w > 0).sum()), "seconds": sec, "fps": per * subjects / sec,

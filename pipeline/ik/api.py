@@ -202,7 +202,9 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
         of = None if offsets is None else offsets[sb]
         dr = None if drivers_s is None else drivers_s[sb]
         if q_start is None:
-            q_start, _ = initial_guess(cm, st, y, w, sc, of, chains=not zero)
+            # per-subject geometry: the zero-pose FK runs once per subject, not per frame
+            q_start, _ = initial_guess(cm, st, y, w, scale, offsets, chains=not zero,
+                                       subject_index=sb)
             if zero:  # anatomical zero for every non-root coordinate (within its range)
                 z = torch.clamp(torch.zeros_like(q_start), lo_c, hi_c)
                 keep = torch.zeros(C, dtype=torch.bool)

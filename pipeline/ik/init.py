@@ -37,25 +37,64 @@ def _tiny(t: torch.Tensor) -> float:
     return torch.finfo(t.dtype).tiny
 
 
+def _cofactor(X: torch.Tensor) -> torch.Tensor:
+    """Cofactor matrix of ``(B, 3, 3)``: ``X^{-T} = cof(X) / det(X)``."""
+    a, b, c = X[:, 0], X[:, 1], X[:, 2]
+    return torch.stack([torch.linalg.cross(b, c), torch.linalg.cross(c, a), torch.linalg.cross(a, b)], 1)
+
+
+def _polar_rotation(M: torch.Tensor, iters: int = 12):
+    """Orthogonal polar factor of ``M (B, 3, 3)`` by scaled Newton iteration (Higham 1986):
+    ``X <- (g X + (g X)^{-T}) / 2``, ``g = (|X^{-1}|_F / |X|_F)^{1/2}``; elementwise only.
+    Returns ``(R, ok)``; ``ok`` is False where det(M) <= 0 (a reflection) or it did not settle."""
+    X = M / M.flatten(1).norm(dim=1).clamp_min(_tiny(M)).view(-1, 1, 1)
+    # det of the Frobenius-normalised matrix lies in (0, 3^-1.5]; near 0 the polar factor is
+    # not unique (a planar 3-marker cluster has rank 2) -- those frames go to the SVD
+    well = torch.linalg.det(X) > (1e-3 if M.dtype == torch.float32 else 1e-5)
+    for _ in range(iters):
+        C = _cofactor(X)
+        det = (X[:, 0] * C[:, 0]).sum(-1)
+        safe = det.abs() > 1e-12
+        det = torch.where(safe, det, torch.ones_like(det))
+        Xit = C / det.view(-1, 1, 1)
+        g = (Xit.flatten(1).norm(dim=1) / X.flatten(1).norm(dim=1).clamp_min(_tiny(X))).sqrt()
+        X = 0.5 * (g.view(-1, 1, 1) * X + Xit / g.view(-1, 1, 1))
+    E = X.transpose(1, 2) @ X - torch.eye(3, dtype=X.dtype)
+    tol = 1e-4 if X.dtype == torch.float32 else 1e-9
+    ok = well & safe & (E.abs().flatten(1).amax(1) < tol)
+    return X, ok
+
+
 def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     """Weighted rigid fit ``Y ~ R P + t``: ``P, Y (B, N, 3)``, ``w (B, N)`` -> ``R (B,3,3), t (B,3), ok (B,)``.
 
-    ``ok`` is False where fewer than 3 weighted points or a (near) collinear set.
+    ``ok`` is False where fewer than 3 weighted points or a (near) collinear set.  The
+    rotation is the polar factor of the cross-covariance (elementwise Newton); frames where
+    that is a reflection or ill-conditioned use the SVD (Kabsch 1976 / Umeyama 1991).
     """
     ws = w.sum(1, keepdim=True).clamp_min(_tiny(w))
     wn = (w / ws).unsqueeze(-1)
     pc = (wn * P).sum(1, keepdim=True)
     yc = (wn * Y).sum(1, keepdim=True)
     Hm = ((P - pc) * wn).transpose(1, 2) @ (Y - yc)  # (B, 3, 3)
-    U, S, Vh = torch.linalg.svd(Hm)
-    d = torch.sign(torch.linalg.det(Vh.transpose(1, 2) @ U.transpose(1, 2)))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    Dm = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    R = Vh.transpose(1, 2) @ Dm @ U.transpose(1, 2)
-    t = yc.squeeze(1) - (R @ pc.transpose(1, 2)).squeeze(-1)
+    R, good = _polar_rotation(Hm.transpose(1, 2))
     n = (w > 0).sum(1)
-    # second singular value of the spread relative to the first: collinear if ~0
-    ok = (n >= 3) & (S[:, 1] > 1e-6 * S[:, 0].clamp_min(_tiny(S))) & (S[:, 0] > 1e-12)
+    # spread test without an SVD: second singular value via the invariants of H^T H
+    G = Hm.transpose(1, 2) @ Hm
+    tr = G.diagonal(dim1=1, dim2=2).sum(-1)
+    m2 = 0.5 * (tr ** 2 - (G * G).sum((1, 2)))  # s1^2 s2^2 + s1^2 s3^2 + s2^2 s3^2
+    ok = (n >= 3) & (m2 > 1e-12 * tr.clamp_min(_tiny(tr)) ** 2) & (tr > 1e-24)
+    redo = ok & ~good
+    if bool(redo.any()):
+        i = redo.nonzero().flatten()
+        U, S, Vh = torch.linalg.svd(Hm[i])
+        d = torch.sign(torch.linalg.det(Vh.transpose(1, 2) @ U.transpose(1, 2)))
+        d = torch.where(d == 0, torch.ones_like(d), d)
+        Dm = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+        R = R.clone()
+        R[i] = Vh.transpose(1, 2) @ Dm @ U.transpose(1, 2)
+    R = torch.where(ok.view(-1, 1, 1), R, torch.eye(3, dtype=R.dtype).expand_as(R))
+    t = yc.squeeze(1) - (R @ pc.transpose(1, 2)).squeeze(-1)
     return R, t, ok
 
 
@@ -106,15 +145,54 @@ def davenport(M: torch.Tensor, n1, n2, n3, prefer: torch.Tensor, lo=None, hi=Non
     return torch.where((badness(sols[0]) <= badness(sols[1])).unsqueeze(-1), sols[0], sols[1])
 
 
+def _root_form(cm: CompiledModel, st: IKStructure):
+    """Constants for the closed-form root when the root segment hangs from ground by one
+    joint whose steps are its three translation DOFs followed by its three rotation DOFs
+    (OpenSim CustomJoint, our models): ``(joint, R_P, p_P, A, R_C, p_C)``, else None."""
+    cached = cm.__dict__.get("_root_form", False)
+    if cached is not False:
+        return cached
+    out = None
+    s = st.root_segment
+    js = (cm.joint_child_seg == s).nonzero().flatten()
+    if s is not None and js.numel() == 1 and int(cm.joint_parent_seg[js[0]]) == 0:
+        j = int(js[0])
+        ks = (cm.step_joint == j).nonzero().flatten().tolist()
+        if ks == st.root_trans_steps.tolist() + st.root_rot_steps.tolist():
+            out = (j, cm.parent_R[j], cm.parent_p[j], cm.step_axis[st.root_trans_steps].T,
+                   cm.child_R[j], cm.child_p[j])
+    object.__setattr__(cm, "_root_form", out)
+    return out
+
+
+def _zero_pose(cm, q0, scale, offsets, subject_index):
+    """FK at the root-zeroed pose, per subject when ``subject_index`` maps frames to the rows
+    of ``scale``/``offsets`` (the rigid cluster geometry depends on the subject only)."""
+    if subject_index is None:
+        return pose(cm, q0, scale, offsets), None
+    uniq, inv = torch.unique(subject_index, return_inverse=True)
+    qz = q0[:1].expand(uniq.numel(), -1)  # only the rigid cluster geometry is used
+    return pose(cm, qz, None if scale is None else scale[uniq],
+                None if offsets is None else offsets[uniq]), inv
+
+
+def cluster_local(ps, seg: int, markers: torch.Tensor, inv):
+    """Model positions of ``markers`` in segment ``seg``'s frame from a pose: ``(B, n, 3)``."""
+    local = (ps.seg_R[:, seg].transpose(1, 2).unsqueeze(1)
+             @ (ps.x[:, markers] - ps.seg_p[:, seg].unsqueeze(1)).unsqueeze(-1)).squeeze(-1)
+    return local if inv is None else local[inv]
+
+
 def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.Tensor,
                   scale=None, offsets=None, q_default: torch.Tensor | None = None, *,
-                  chains: bool = True):
+                  chains: bool = True, subject_index: torch.Tensor | None = None):
     """Start values ``q0 (B, C)`` and ``root_ok (B,)`` (cluster markers sufficed).
 
     With ``chains`` the joints between marker-carrying segments are also started
     in closed form (:mod:`init_chains`); otherwise they start at their defaults.
 
-    ``y (B, M, 3)`` observed targets, ``w (B, M)`` weights (0 = missing).
+    ``y (B, M, 3)`` observed targets, ``w (B, M)`` weights (0 = missing).  ``scale`` and
+    ``offsets`` are per frame, or per subject ``(S, ...)`` with ``subject_index (B,)``.
     """
     B = y.shape[0]
     dt = y.dtype
@@ -122,41 +200,64 @@ def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.
          else q_default.clone())
     if st.root_segment is None:
         return q, torch.zeros(B, dtype=torch.bool)
+
+    def per_frame(t):
+        return t if (t is None or subject_index is None) else t[subject_index]
+
     rc = st.root_coords
     rot_c, tr_c = rc[:3], rc[3:]
     prefer = q[:, rot_c].clone()
     q0 = q.clone()
     q0[:, rc] = 0.0
-    ps = pose(cm, q0, scale, offsets, twists=True)
     s = st.root_segment
-    D = ps.seg_R[:, s]
-    # model cluster marker positions in the root segment frame
-    Pw = ps.x - ps.seg_p[:, s].unsqueeze(1)
-    P_local = (D.transpose(1, 2).unsqueeze(1) @ Pw.unsqueeze(-1)).squeeze(-1)  # (B, M, 3)
+    ps0, inv = _zero_pose(cm, q0, scale, offsets, subject_index)
     mk = st.root_markers
-    R_c, t_c, ok = kabsch(P_local[:, mk], y[:, mk], w[:, mk])
-    # whole-body rigid fallback: observed markers vs the default pose
-    psd = pose(cm, q, scale, offsets)
-    R_b, t_b, ok_b = kabsch(psd.x, y, w)
-    R_fb = R_b @ psd.seg_R[:, s]
-    t_fb = (R_b @ psd.seg_p[:, s].unsqueeze(-1)).squeeze(-1) + t_b
-    R_t = torch.where(ok.view(B, 1, 1), R_c, R_fb)
-    p_t = torch.where(ok.view(B, 1), t_c, t_fb)
-    use = ok | ok_b
-    n = ps.w[:, st.root_rot_steps]  # (B, 3, 3) world axes at zero angles
-    ang = davenport(R_t @ D.transpose(1, 2), n[:, 0], n[:, 1], n[:, 2], prefer,
-                    cm.coord_min[rot_c].to(dt), cm.coord_max[rot_c].to(dt))
+    R_c, t_c, ok = kabsch(cluster_local(ps0, s, mk, inv), y[:, mk], w[:, mk])
+    R_t, p_t = R_c, t_c
+    use = ok.clone()
+    if not bool(ok.all()):
+        # whole-body rigid fallback for the frames whose root cluster failed
+        bad = (~ok).nonzero().flatten()
+        psd = pose(cm, q[bad], _rows(per_frame(scale), bad), _rows(per_frame(offsets), bad))
+        R_b, t_b, ok_b = kabsch(psd.x, y[bad], w[bad])
+        R_t, p_t = R_t.clone(), p_t.clone()
+        R_t[bad] = R_b @ psd.seg_R[:, s]
+        p_t[bad] = (R_b @ psd.seg_p[:, s].unsqueeze(-1)).squeeze(-1) + t_b
+        use[bad] = ok_b
+    form = _root_form(cm, st)
+    lo, hi = cm.coord_min[rot_c].to(dt), cm.coord_max[rot_c].to(dt)
     q1 = q0.clone()
-    q1[:, rot_c] = ang
-    ps1 = pose(cm, q1, scale, offsets, twists=True)
-    A = (ps1.w[:, st.root_trans_steps] * ps1.sk[:, st.root_trans_steps].unsqueeze(-1)).transpose(1, 2)
-    rhs = p_t - ps1.seg_p[:, s]
-    sol = torch.linalg.lstsq(A, rhs.unsqueeze(-1)).solution.squeeze(-1)
-    q1[:, tr_c] = sol
+    if form is not None:
+        _, RP, pP, A, RC, pC = (v.to(dt) if isinstance(v, torch.Tensor) else v for v in form)
+        n = (RP @ cm.step_axis[st.root_rot_steps].to(dt).T).T.expand(B, 3, 3)  # zero-angle axes
+        D = (RP @ RC.T).expand(B, 3, 3)
+        ang = davenport(R_t @ D.transpose(1, 2), n[:, 0], n[:, 1], n[:, 2], prefer, lo, hi)
+        sc = per_frame(scale)
+        s_root = sc[:, s] if sc is not None else torch.ones(B, 3, dtype=dt)
+        s_gnd = sc[:, 0] if sc is not None else torch.ones(B, 3, dtype=dt)
+        # position = p_P + R_P A t - R_world p_C  =>  solve for t
+        rhs = p_t - pP * s_gnd + (R_t @ (pC * s_root).unsqueeze(-1)).squeeze(-1)
+        RA = (RP @ A).expand(B, 3, 3)
+        q1[:, rot_c] = ang
+        q1[:, tr_c] = torch.linalg.solve(RA, rhs.unsqueeze(-1)).squeeze(-1)
+    else:  # general root chain: axes and translations from FK passes
+        ps = pose(cm, q0, per_frame(scale), per_frame(offsets), twists=True)
+        D = ps.seg_R[:, s]
+        n = ps.w[:, st.root_rot_steps]
+        ang = davenport(R_t @ D.transpose(1, 2), n[:, 0], n[:, 1], n[:, 2], prefer, lo, hi)
+        q1[:, rot_c] = ang
+        ps1 = pose(cm, q1, per_frame(scale), per_frame(offsets), twists=True)
+        A = (ps1.w[:, st.root_trans_steps] * ps1.sk[:, st.root_trans_steps].unsqueeze(-1)).transpose(1, 2)
+        sol = torch.linalg.lstsq(A, (p_t - ps1.seg_p[:, s]).unsqueeze(-1)).solution.squeeze(-1)
+        q1[:, tr_c] = sol
     out = torch.where(use.unsqueeze(-1), q1, q)
     if chains:
         from .init_chains import chain_guess, chain_structure
 
         ci = chain_structure(cm, st.root_segment)
-        out = chain_guess(cm, ci, R_t, use, y, w, out, ps, st.root_segment)
+        out = chain_guess(cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment)
     return out, ok
+
+
+def _rows(t, idx):
+    return None if t is None else t[idx]

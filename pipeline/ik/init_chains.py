@@ -146,13 +146,15 @@ def _rot(b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, root_ok,
-                y: torch.Tensor, w: torch.Tensor, q: torch.Tensor, ps0, root_segment: int | None
-                ) -> torch.Tensor:
+                y: torch.Tensor, w: torch.Tensor, q: torch.Tensor, ps0, inv,
+                root_segment: int | None) -> torch.Tensor:
     """``q (B, C)`` with the chain coordinates filled in (a new tensor).
 
-    ``ps0``: any FK pose of these frames (with their scale/offsets) -- only the rigid
-    cluster geometry is read from it; ``y (B, M, 3)``, ``w (B, M)``: observations.
+    ``ps0``: an FK pose (per frame, or per subject with ``inv (B,)`` mapping frames to its
+    rows) -- only the rigid cluster geometry is read; ``y (B, M, 3)``, ``w (B, M)``.
     """
+    from .init import cluster_local
+
     if not ci.chains:
         return q
     B, dt = y.shape[0], y.dtype
@@ -161,9 +163,7 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
     if root_segment is not None and root_R is not None:
         rots[root_segment] = (root_R, root_ok)
     for s, mk in zip(ci.anchors, ci.anchor_markers):
-        local = (ps0.seg_R[:, s].transpose(1, 2).unsqueeze(1)
-                 @ (ps0.x[:, mk] - ps0.seg_p[:, s].unsqueeze(1)).unsqueeze(-1)).squeeze(-1)
-        R, _, ok = kabsch(local, y[:, mk], w[:, mk])
+        R, _, ok = kabsch(cluster_local(ps0, s, mk, inv), y[:, mk], w[:, mk])
         rots[s] = (R, ok)
     lo, hi = cm.coord_min.to(dt), cm.coord_max.to(dt)
     for ch in ci.chains:

@@ -67,40 +67,46 @@ def normal_equations(cm: CompiledModel, st: IKStructure, ps: Pose, y: torch.Tens
         torch.stack([wx0 * x0, wx1 * x1, wx2 * x2, wx0 * x1, wx0 * x2, wx1 * x2], 1),
         _cross(wx, rt), wb * rt,
     ], 1)  # (B, 16, M)
-    sub = feat @ st.marker_step.to(dt)  # (B, 16, K): moments of each step's subtree
-    Wk = sub[:, 0:1]
-    ck = sub[:, 1:4]
-    s00, s11, s22, s01, s02, s12 = sub[:, 4:10].unbind(1)
-    Tk = sub[:, 10:13]
-    Rk = sub[:, 13:16]
-    # screws (B, 3, K)
+    # screws of every step (B, 3, K)
     wv = ps.w.transpose(1, 2)
     o = (ps.o - z).transpose(1, 2)
     dv = ps.dv.unsqueeze(1)
     rot = cm.step_is_rot
     om = torch.where(rot, wv * dv, torch.zeros((), dtype=dt))
     v = torch.where(rot, _cross(o, wv), wv * ps.sk.unsqueeze(1)) * dv
-    # u = Phi_subtree(k) xi_k ;  S omega = tr(XX) omega - XX omega
+    xi = torch.cat([om, v], 1)  # (B, 6, K)
+    if drivers is None:
+        # static drivers: merge each (joint, coordinate) unit's steps first -- they share a
+        # subtree, hence Phi; units are the coordinates when each lives in one joint
+        SU = st.step_unit.to(dt)
+        H, g = _blocks(xi @ SU, feat @ st.marker_unit.to(dt), st.unit_above, st.unit_related)
+        if st.units_are_coords:
+            return H, g, E
+        UC = torch.nn.functional.one_hot(st.unit_coord, cm.n_coords).to(dt)  # (U, C)
+        return UC.T @ H @ UC, g @ UC, E
+    Hk, gk = _blocks(xi, feat @ st.marker_step.to(dt), st.step_above, st.step_related)
+    S = torch.nn.functional.one_hot(drivers, cm.n_coords).to(dt)
+    S = S * (cm.step_coord >= 0).to(dt).view(1, -1, 1)
+    return S.transpose(1, 2) @ Hk @ S, (gk.unsqueeze(1) @ S).squeeze(1), E
+
+
+def _blocks(xi: torch.Tensor, sub: torch.Tensor, above: torch.Tensor, related: torch.Tensor):
+    """Gauss-Newton block and gradient of N screws ``xi (B, 6, N)`` with the moments of
+    their subtrees ``sub (B, 16, N)``: ``P[a, b] = xi_a . Phi(subtree b) xi_b`` taken from
+    the deeper side of each related pair, zero across branches -> ``(B, N, N), (B, N)``."""
+    dt = xi.dtype
+    W = sub[:, 0:1]
+    c = sub[:, 1:4]
+    s00, s11, s22, s01, s02, s12 = sub[:, 4:10].unbind(1)
+    om, v = xi[:, :3], xi[:, 3:]
     o0, o1, o2 = om.unbind(1)
     tr = s00 + s11 + s22
+    # S omega = tr(XX) omega - XX omega
     Som = torch.stack([tr * o0 - (s00 * o0 + s01 * o1 + s02 * o2),
                        tr * o1 - (s01 * o0 + s11 * o1 + s12 * o2),
                        tr * o2 - (s02 * o0 + s12 * o1 + s22 * o2)], 1)
-    u_om = Som + _cross(ck, v)
-    u_v = Wk * v - _cross(ck, om)
-    grad_k = (om * Tk).sum(1) + (v * Rk).sum(1)  # (B, K)
-    xi = torch.cat([om, v], 1)  # (B, 6, K)
-    u = torch.cat([u_om, u_v], 1)
-    P = xi.transpose(1, 2) @ u  # (B, K, K): P[a, b] = xi_a . Phi(sub b) xi_b
-    Hk = torch.where(st.step_above, P, P.transpose(1, 2))
-    Hk = torch.where(st.step_related, Hk, torch.zeros((), dtype=dt))
-    if drivers is None:
-        S = st.step_coord_onehot.to(dt)
-        H = S.T @ Hk @ S
-        g = grad_k @ S
-    else:
-        S = torch.nn.functional.one_hot(drivers, cm.n_coords).to(dt)
-        S = S * (cm.step_coord >= 0).to(dt).view(1, -1, 1)
-        H = S.transpose(1, 2) @ Hk @ S
-        g = (grad_k.unsqueeze(1) @ S).squeeze(1)
-    return H, g, E
+    u = torch.cat([Som + _cross(c, v), W * v - _cross(c, om)], 1)
+    grad = (om * sub[:, 10:13]).sum(1) + (v * sub[:, 13:16]).sum(1)
+    P = xi.transpose(1, 2) @ u
+    H = torch.where(above, P, P.transpose(1, 2))
+    return torch.where(related, H, torch.zeros((), dtype=dt)), grad

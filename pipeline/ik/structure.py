@@ -36,6 +36,13 @@ class IKStructure:
     step_above: torch.Tensor  # (K, K) bool: joint(a) is joint(b) or an ancestor of it
     step_related: torch.Tensor  # (K, K) bool: step_above or its transpose
     step_coord_onehot: torch.Tensor  # (K, C) float64: static driver of each step
+    # units: (joint, coordinate) pairs -- steps of one coordinate in one joint share a subtree
+    step_unit: torch.Tensor  # (K, U) float64 0/1 (rows of constant steps are 0)
+    marker_unit: torch.Tensor  # (M, U) float64 0/1
+    unit_above: torch.Tensor  # (U, U) bool
+    unit_related: torch.Tensor  # (U, U) bool
+    unit_coord: torch.Tensor  # (U,) long
+    units_are_coords: bool  # U == C in coordinate order: H needs no reduction
 
 
 def _root_cluster(cm: CompiledModel):
@@ -108,7 +115,20 @@ def ik_structure(cm: CompiledModel) -> IKStructure:
     onehot = torch.zeros(cm.step_coord.numel(), cm.n_coords, dtype=torch.float64)
     has = cm.step_coord >= 0
     onehot[torch.nonzero(has).flatten(), cm.step_coord[has]] = 1.0
-    dense = (marker_step, above, above | above.T, onehot)
+    pairs = sorted({(int(cm.step_joint[k]), int(cm.step_coord[k])) for k in range(cm.step_coord.numel())
+                    if int(cm.step_coord[k]) >= 0}, key=lambda jc: (jc[1], jc[0]))
+    U = len(pairs)
+    uix = {jc: i for i, jc in enumerate(pairs)}
+    step_unit = torch.zeros(cm.step_coord.numel(), U, dtype=torch.float64)
+    for k in range(cm.step_coord.numel()):
+        c = int(cm.step_coord[k])
+        if c >= 0:
+            step_unit[k, uix[(int(cm.step_joint[k]), c)]] = 1.0
+    uj = torch.tensor([j for j, _ in pairs], dtype=torch.long)
+    uc = torch.tensor([c for _, c in pairs], dtype=torch.long)
+    u_above = anc[uj][:, uj]
+    dense = (marker_step, above, above | above.T, onehot, step_unit, marker_joint[:, uj],
+             u_above, u_above | u_above.T, uc, bool(U == cm.n_coords and torch.equal(uc, torch.arange(U))))
     if root is None:
         st = IKStructure(marker_joint, pa, pb, pw, coord_steps, None, empty, empty, empty, empty,
                          *dense)

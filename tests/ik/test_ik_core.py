@@ -77,22 +77,25 @@ def test_davenport_angles_reproduce_rotation(orthogonal):
     assert torch.allclose(M2, M, atol=1e-10)
 
 
+@pytest.mark.parametrize("with_drivers", [True, False])
 @pytest.mark.parametrize("seed", range(5))
-def test_structured_normal_equations_equal_explicit_jacobian(seed):
+def test_structured_normal_equations_equal_explicit_jacobian(seed, with_drivers):
     m = random_model(seed, n_segments=9, n_markers=15)
     cm, B, C = compile_model(m), 4, len(m.coordinates)
     g = torch.Generator().manual_seed(seed)
     q = torch.rand(B, C, generator=g, dtype=F64) * 2 - 1
     sc = 0.8 + 0.4 * torch.rand(B, len(m.segments), 3, generator=g, dtype=F64)
     active = torch.rand(B, C, generator=g) < 0.6
-    drv = cm.drivers(active)
+    if not with_drivers:  # static drivers: the unit path of normal_equations
+        active = torch.ones(B, C, dtype=torch.bool)
+    drv = cm.drivers(active) if with_drivers else None
     ps = pose(cm, q, sc, None, drv, twists=True)
     y = ps.x + 0.05 * torch.randn(ps.x.shape, generator=g, dtype=F64)
     w = torch.rand(B, len(m.markers), generator=g, dtype=F64)
     w[:, 0] = 0
     w = w / w.sum(1, keepdim=True)
     H, grad, E = normal_equations(cm, ik_structure(cm), ps, y, w, drv)
-    x, J = marker_jacobian(m, q, sc, active=active)
+    x, J = marker_jacobian(m, q, sc, active=active if with_drivers else None)
     Jf = J.reshape(B, -1, C)
     W = w.repeat_interleave(3, 1)
     assert torch.allclose(H, torch.einsum("bmc,bm,bmd->bcd", Jf, W, Jf), atol=1e-12)
