@@ -37,62 +37,34 @@ def _tiny(t: torch.Tensor) -> float:
     return torch.finfo(t.dtype).tiny
 
 
-def _cofactor(X: torch.Tensor) -> torch.Tensor:
-    """Cofactor matrix of ``(B, 3, 3)``: ``X^{-T} = cof(X) / det(X)``."""
-    a, b, c = X[:, 0], X[:, 1], X[:, 2]
-    return torch.stack([torch.linalg.cross(b, c), torch.linalg.cross(c, a), torch.linalg.cross(a, b)], 1)
-
-
-def _polar_rotation(M: torch.Tensor, iters: int = 12):
-    """Orthogonal polar factor of ``M (B, 3, 3)`` by scaled Newton iteration (Higham 1986):
-    ``X <- (g X + (g X)^{-T}) / 2``, ``g = (|X^{-1}|_F / |X|_F)^{1/2}``; elementwise only.
-    Returns ``(R, ok)``; ``ok`` is False where det(M) <= 0 (a reflection) or it did not settle."""
-    X = M / M.flatten(1).norm(dim=1).clamp_min(_tiny(M)).view(-1, 1, 1)
-    # det of the Frobenius-normalised matrix lies in (0, 3^-1.5]; near 0 the polar factor is
-    # not unique (a planar 3-marker cluster has rank 2) -- those frames go to the SVD
-    well = torch.linalg.det(X) > (1e-3 if M.dtype == torch.float32 else 1e-5)
-    for _ in range(iters):
-        C = _cofactor(X)
-        det = (X[:, 0] * C[:, 0]).sum(-1)
-        safe = det.abs() > 1e-12
-        det = torch.where(safe, det, torch.ones_like(det))
-        Xit = C / det.view(-1, 1, 1)
-        g = (Xit.flatten(1).norm(dim=1) / X.flatten(1).norm(dim=1).clamp_min(_tiny(X))).sqrt()
-        X = 0.5 * (g.view(-1, 1, 1) * X + Xit / g.view(-1, 1, 1))
-    E = X.transpose(1, 2) @ X - torch.eye(3, dtype=X.dtype)
-    tol = 1e-4 if X.dtype == torch.float32 else 1e-9
-    ok = well & safe & (E.abs().flatten(1).amax(1) < tol)
-    return X, ok
-
-
 def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     """Weighted rigid fit ``Y ~ R P + t``: ``P, Y (B, N, 3)``, ``w (B, N)`` -> ``R (B,3,3), t (B,3), ok (B,)``.
 
-    ``ok`` is False where fewer than 3 weighted points or a (near) collinear set.  The
-    rotation is the polar factor of the cross-covariance (elementwise Newton); frames where
-    that is a reflection or ill-conditioned use the SVD (Kabsch 1976 / Umeyama 1991).
+    Kabsch (1976) / Umeyama (1991) with the 3x3 SVD of the cross-covariance ``H = U S V^T``
+    obtained from ``eigh(H^T H)`` (faster than a batched SVD here): ``u_i = H v_i / s_i``
+    for the two largest, ``u_3 = u_1 x u_2`` (so planar clusters need no special case) and
+    ``R = V diag(1, 1, det V) U^T``.  ``ok`` is False with fewer than 3 weighted points or
+    a (near) collinear set.
     """
     ws = w.sum(1, keepdim=True).clamp_min(_tiny(w))
     wn = (w / ws).unsqueeze(-1)
     pc = (wn * P).sum(1, keepdim=True)
     yc = (wn * Y).sum(1, keepdim=True)
-    Hm = ((P - pc) * wn).transpose(1, 2) @ (Y - yc)  # (B, 3, 3)
-    R, good = _polar_rotation(Hm.transpose(1, 2))
+    # the 3x3 algebra in float64 whatever the input: eig(H^T H) squares the condition number
+    Hm = (((P - pc) * wn).transpose(1, 2) @ (Y - yc)).double()  # (B, 3, 3)
+    ev, V = torch.linalg.eigh(Hm.transpose(1, 2) @ Hm)  # ascending
+    V = V.flip(-1)
+    sv = ev.flip(-1).clamp_min(0).sqrt()  # singular values, descending
+    u1 = (Hm @ V[..., 0:1]).squeeze(-1) / sv[:, 0:1].clamp_min(_tiny(sv))
+    u2 = (Hm @ V[..., 1:2]).squeeze(-1) / sv[:, 1:2].clamp_min(_tiny(sv))
+    u2 = torch.nn.functional.normalize(u2 - (u1 * u2).sum(-1, keepdim=True) * u1, dim=-1)
+    U = torch.stack([u1, u2, torch.linalg.cross(u1, u2)], -1)
+    d = torch.sign(torch.linalg.det(V))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    V = torch.cat([V[..., :2], V[..., 2:] * d.view(-1, 1, 1)], -1)
+    R = (V @ U.transpose(1, 2)).to(P.dtype)
     n = (w > 0).sum(1)
-    # spread test without an SVD: second singular value via the invariants of H^T H
-    G = Hm.transpose(1, 2) @ Hm
-    tr = G.diagonal(dim1=1, dim2=2).sum(-1)
-    m2 = 0.5 * (tr ** 2 - (G * G).sum((1, 2)))  # s1^2 s2^2 + s1^2 s3^2 + s2^2 s3^2
-    ok = (n >= 3) & (m2 > 1e-12 * tr.clamp_min(_tiny(tr)) ** 2) & (tr > 1e-24)
-    redo = ok & ~good
-    if bool(redo.any()):
-        i = redo.nonzero().flatten()
-        U, S, Vh = torch.linalg.svd(Hm[i])
-        d = torch.sign(torch.linalg.det(Vh.transpose(1, 2) @ U.transpose(1, 2)))
-        d = torch.where(d == 0, torch.ones_like(d), d)
-        Dm = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-        R = R.clone()
-        R[i] = Vh.transpose(1, 2) @ Dm @ U.transpose(1, 2)
+    ok = (n >= 3) & (sv[:, 1] > 1e-6 * sv[:, 0]) & (sv[:, 0] > 1e-12)
     R = torch.where(ok.view(-1, 1, 1), R, torch.eye(3, dtype=R.dtype).expand_as(R))
     t = yc.squeeze(1) - (R @ pc.transpose(1, 2)).squeeze(-1)
     return R, t, ok
