@@ -150,8 +150,8 @@ def _zero_pose(cm, q0, scale, offsets, subject_index):
 
 def cluster_local(ps, seg: int, markers: torch.Tensor, inv):
     """Model positions of ``markers`` in segment ``seg``'s frame from a pose: ``(B, n, 3)``."""
-    local = (ps.seg_R[:, seg].transpose(1, 2).unsqueeze(1)
-             @ (ps.x[:, markers] - ps.seg_p[:, seg].unsqueeze(1)).unsqueeze(-1)).squeeze(-1)
+    R, p = ps.frame(seg)
+    local = (R.transpose(1, 2).unsqueeze(1) @ (ps.x[:, markers] - p.unsqueeze(1)).unsqueeze(-1)).squeeze(-1)
     return local if inv is None else local[inv]
 
 
@@ -193,8 +193,9 @@ def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.
         psd = pose(cm, q[bad], _rows(per_frame(scale), bad), _rows(per_frame(offsets), bad))
         R_b, t_b, ok_b = kabsch(psd.x, y[bad], w[bad])
         R_t, p_t = R_t.clone(), p_t.clone()
-        R_t[bad] = R_b @ psd.seg_R[:, s]
-        p_t[bad] = (R_b @ psd.seg_p[:, s].unsqueeze(-1)).squeeze(-1) + t_b
+        Rs, ps_ = psd.frame(s)
+        R_t[bad] = R_b @ Rs
+        p_t[bad] = (R_b @ ps_.unsqueeze(-1)).squeeze(-1) + t_b
         use[bad] = ok_b
     form = _root_form(cm, st)
     lo, hi = cm.coord_min[rot_c].to(dt), cm.coord_max[rot_c].to(dt)

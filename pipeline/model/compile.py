@@ -47,6 +47,17 @@ class CompiledModel:
     slot_has_rot: tuple[bool, ...]
     slot_has_trans: tuple[bool, ...]
     child_frame_any: bool  # some joint has a non-identity child frame
+    level_modes: tuple[tuple[str, int], ...]  # per level: root / slice(start) / gather
+    level_order: torch.Tensor  # (J,) positions in jorder of the joints in level order
+    level_joints: torch.Tensor  # (J,) joint indices in level order
+    marker_pos: torch.Tensor  # (M,) position of each marker's segment in level order
+    slot_order_inverse: torch.Tensor  # (K,) inverse permutation of slot_order
+    jorder_level_pos: torch.Tensor  # (J,) position in level order of each jorder joint
+    slot_order: torch.Tensor  # (K,) steps in slot-major order: slot l = slot_order[slot_start[l]:...]
+    slot_start: tuple[int, ...]
+    step_aat: torch.Tensor  # (K, 3, 3) a a^T  (Rodrigues constants)
+    step_perp: torch.Tensor  # (K, 3, 3) I - a a^T
+    step_skew: torch.Tensor  # (K, 3, 3) [a]x
     # fixed frames
     parent_R: torch.Tensor  # (J, 3, 3)
     parent_p: torch.Tensor  # (J, 3)
@@ -137,19 +148,27 @@ class CompiledModel:
 
 
 def _levels(model: Model, parent_seg: Sequence[int], child_seg: Sequence[int]):
+    """Joints grouped by depth, each level sorted by the position of its parent in the level
+    above, so that a level's parents are often one contiguous slice (a view, no gather)."""
     depth = {0: 0}
     joint_depth = []
     for p, c in zip(parent_seg, child_seg):
         depth[c] = depth[p] + 1
         joint_depth.append(depth[c])
     n_levels = max(joint_depth, default=0)
-    levels = [[j for j, d in enumerate(joint_depth) if d == lv] for lv in range(1, n_levels + 1)]
     child_joint = {c: j for j, c in enumerate(child_seg)}
-    parent_pos = []
-    for lv, js in enumerate(levels):
-        prev = {j: i for i, j in enumerate(levels[lv - 1])} if lv else {}
-        parent_pos.append([prev[child_joint[parent_seg[j]]] if parent_seg[j] != 0 else -1
-                           for j in js])
+    levels, parent_pos = [], []
+    for lv in range(1, n_levels + 1):
+        js = [j for j, d in enumerate(joint_depth) if d == lv]
+        if lv == 1:
+            pp = [-1] * len(js)
+        else:
+            prev = {j: i for i, j in enumerate(levels[-1])}
+            pp = [prev[child_joint[parent_seg[j]]] for j in js]
+            order = sorted(range(len(js)), key=lambda i: pp[i])
+            js, pp = [js[i] for i in order], [pp[i] for i in order]
+        levels.append(js)
+        parent_pos.append(pp)
     # position of each segment in cat([root] + levels)
     pos = {0: 0}
     off = 1
@@ -159,6 +178,20 @@ def _levels(model: Model, parent_seg: Sequence[int], child_seg: Sequence[int]):
         off += len(js)
     perm = [pos[s] for s in range(len(model.segments))]
     return levels, parent_pos, perm
+
+
+def _level_modes(parent_pos) -> tuple[tuple[str, int], ...]:
+    """Per level: ("root", 0), ("slice", start) when its parents are a contiguous run of
+    the previous level, else ("gather", 0)."""
+    out = []
+    for pp in parent_pos:
+        if all(v < 0 for v in pp):
+            out.append(("root", 0))
+        elif pp == list(range(pp[0], pp[0] + len(pp))):
+            out.append(("slice", pp[0]))
+        else:
+            out.append(("gather", 0))
+    return tuple(out)
 
 
 def compile_model(model: Model) -> CompiledModel:
@@ -241,11 +274,30 @@ def compile_model(model: Model) -> CompiledModel:
         slot_rot.append(any(steps[k][2].kind == "rotation" for k in ks))
         slot_tr.append(any(steps[k][2].kind == "translation" for k in ks))
     child_any = any(not j.child_frame.is_identity for j in model.joints)
+    flat_levels = [j for js in levels for j in js]
+    pos_in_jorder = {j: i for i, j in enumerate(jorder)}
+    pos_in_levels = {j: i for i, j in enumerate(flat_levels)}
+    slot_order = torch.cat(slot_steps) if slot_steps else torch.zeros(0, dtype=torch.long)
+    starts = [0]
+    for n in slot_n:
+        starts.append(starts[-1] + n)
+    ax = axis
+    aat = ax.unsqueeze(-1) * ax.unsqueeze(-2)
+    zero = torch.zeros(K, dtype=f64)
+    skew = torch.stack([zero, -ax[:, 2], ax[:, 1], ax[:, 2], zero, -ax[:, 0],
+                        -ax[:, 1], ax[:, 0], zero], -1).reshape(K, 3, 3)
     coords = model.coordinates
     cm = CompiledModel(
         jorder=torch.tensor(jorder, dtype=torch.long), slot_n=tuple(slot_n),
         slot_steps=tuple(slot_steps), slot_has_rot=tuple(slot_rot), slot_has_trans=tuple(slot_tr),
-        child_frame_any=child_any,
+        child_frame_any=child_any, slot_order=slot_order, slot_start=tuple(starts),
+        level_modes=_level_modes(parent_pos),
+        level_order=torch.tensor([pos_in_jorder[j] for j in flat_levels], dtype=torch.long),
+        level_joints=torch.tensor(flat_levels, dtype=torch.long),
+        marker_pos=torch.tensor([perm[s_] for s_ in marker_seg], dtype=torch.long),
+        slot_order_inverse=torch.argsort(slot_order),
+        jorder_level_pos=torch.tensor([pos_in_levels[j] for j in jorder], dtype=torch.long),
+        step_aat=aat, step_perp=torch.eye(3, dtype=f64) - aat, step_skew=skew,
         model=model,
         joint_parent_seg=torch.tensor(parent_seg, dtype=torch.long),
         joint_child_seg=torch.tensor(child_seg, dtype=torch.long),

@@ -100,19 +100,35 @@ def _compose(Ra, pa, Rb, pb):
 class Pose:
     """Everything one FK pass computes (internal; the IK solver reuses it).
 
-    ``seg_R (B, Nseg, 3, 3)``, ``seg_p (B, Nseg, 3)``, ``x (B, M, 3)``; with
-    ``twists``: ``w (B, K, 3)`` world axis and ``o (B, K, 3)`` world origin of
-    the frame each step acts in, ``dv (B, K)`` step derivatives ``f'``, and
+    Segment frames are stored in the compiled level order (``lev_R (B, Nseg, 3, 3)``,
+    ``lev_p (B, Nseg, 3)``, ``seg_pos (Nseg,)`` = position of each model segment);
+    ``seg_R`` / ``seg_p`` give them in model order, ``frame(s)`` one segment.
+    ``x (B, M, 3)``; with ``twists``: ``w (B, K, 3)`` world axis and ``o (B, K, 3)`` world
+    origin of the frame each step acts in, ``dv (B, K)`` step derivatives ``f'``, and
     ``sk (B, K)`` translation scale factors.
     """
 
-    seg_R: torch.Tensor
-    seg_p: torch.Tensor
+    lev_R: torch.Tensor
+    lev_p: torch.Tensor
+    seg_pos: torch.Tensor
     x: torch.Tensor
     w: torch.Tensor | None = None
     o: torch.Tensor | None = None
     dv: torch.Tensor | None = None
     sk: torch.Tensor | None = None
+
+    @property
+    def seg_R(self) -> torch.Tensor:
+        return self.lev_R[:, self.seg_pos]
+
+    @property
+    def seg_p(self) -> torch.Tensor:
+        return self.lev_p[:, self.seg_pos]
+
+    def frame(self, segment: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(R (B, 3, 3), p (B, 3))`` of one model segment."""
+        i = int(self.seg_pos[segment])
+        return self.lev_R[:, i], self.lev_p[:, i]
 
 
 def pose(cm: CompiledModel, q, scale=None, offsets=None, drivers=None, *, twists: bool = False) -> Pose:
@@ -138,70 +154,95 @@ def _fk_chunk(cm: CompiledModel, q, scale, offsets, drivers, want_jac: bool) -> 
         pC = cm.child_p.expand(B, -1, -1)
     rot = cm.step_is_rot
     zero_v = torch.zeros((), dtype=dt)
-    R_step = rotation_matrices(cm.step_axis.expand(B, -1, -1), torch.where(rot, v, zero_v))
-    p_step = cm.step_axis * torch.where(rot, zero_v, v * sk).unsqueeze(-1)
+    # steps in slot-major order, so each slot below is a contiguous slice (no gathers);
+    # Rodrigues with per-step constants: R = a a^T + cos(v) (I - a a^T) + sin(v) [a]x
+    so = cm.slot_order
+    ang = torch.where(rot, v, zero_v)[:, so]
+    c = torch.cos(ang)[..., None, None]
+    sn = torch.sin(ang)[..., None, None]
+    R_step = cm.step_aat[so] + c * cm.step_perp[so] + sn * cm.step_skew[so]  # (B, K, 3, 3)
+    p_step = cm.step_axis[so] * torch.where(rot, zero_v, v * sk)[:, so].unsqueeze(-1)
+    axis_so = cm.step_axis[so]
     # joint frames in internal order; slot l touches the prefix [0, slot_n[l])
     jo = cm.jorder
     R = cm.parent_R[jo].expand(B, -1, -1, -1).clone()
     p = pP[:, jo].clone()
-    if want_jac:
-        K = v.shape[1]
-        w_loc = torch.empty(B, K, 3, dtype=dt)
-        o_loc = torch.empty(B, K, 3, dtype=dt)
+    w_loc, o_loc = [], []  # per slot (B, n, 3), slot-major
     # in place when no gradient is needed; out of place (cat) keeps autograd valid
     grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (q, scale, offsets))
-    for n, ks, has_r, has_t in zip(cm.slot_n, cm.slot_steps, cm.slot_has_rot, cm.slot_has_trans):
+    for n, a, ks, has_r, has_t in zip(cm.slot_n, cm.slot_start, cm.slot_steps, cm.slot_has_rot,
+                                      cm.slot_has_trans):
         Rn = R[:, :n]
+        sl = slice(a, a + n)
         if want_jac:
-            w_loc[:, ks] = (Rn @ cm.step_axis[ks].unsqueeze(-1)).squeeze(-1)
-            o_loc[:, ks] = p[:, :n]
+            w_loc.append((Rn @ axis_so[sl].unsqueeze(-1)).squeeze(-1))
+            o_loc.append(p[:, :n] if grad else p[:, :n].clone())  # p is updated in place below
         if has_t:
-            pn = p[:, :n] + (Rn @ p_step[:, ks].unsqueeze(-1)).squeeze(-1)
+            pn = p[:, :n] + (Rn @ p_step[:, sl].unsqueeze(-1)).squeeze(-1)
             if grad:
                 p = torch.cat([pn, p[:, n:]], 1)
             else:
                 p[:, :n] = pn
         if has_r:
-            Rr = Rn @ R_step[:, ks]
+            Rr = Rn @ R_step[:, sl]
             if grad:
                 R = torch.cat([Rr, R[:, n:]], 1)
             else:
                 R[:, :n] = Rr
-    # back to joint order; local = prefix * C^{-1}
-    inv = torch.empty_like(jo)
-    inv[jo] = torch.arange(jo.numel())
-    R = R[:, inv]
-    p = p[:, inv]
+    # local transforms in level order (one gather); local = prefix * C^{-1}
+    lvl = cm.level_order
+    R = R[:, lvl]
+    p = p[:, lvl]
     if cm.child_frame_any:
-        R = R @ cm.child_R.transpose(-1, -2)
-        p = p - (R @ pC.unsqueeze(-1)).squeeze(-1)
-    # world poses level by level (parents of a level all lie in the previous one)
-    seg_R = torch.empty(B, Nseg, 3, 3, dtype=dt)
-    seg_p = torch.empty(B, Nseg, 3, dtype=dt)
-    seg_R[:, 0] = torch.eye(3, dtype=dt)
-    seg_p[:, 0] = 0.0
-    for js in cm.levels:
-        par = cm.joint_parent_seg[js]
-        PR, Pp = seg_R[:, par], seg_p[:, par]
-        WR, Wp = _compose(PR, Pp, R[:, js], p[:, js])
-        ch = cm.joint_child_seg[js]
-        seg_R[:, ch] = WR
-        seg_p[:, ch] = Wp
+        lj = cm.level_joints
+        R = R @ cm.child_R[lj].transpose(-1, -2)
+        p = p - (R @ pC[:, lj].unsqueeze(-1)).squeeze(-1)
+    # world poses level by level; a level's parents are a slice of the previous level
+    # whenever the tree allows (compile._levels sorts them so)
+    eye = torch.eye(3, dtype=dt).expand(B, 1, 3, 3)
+    zero = torch.zeros(B, 1, 3, dtype=dt)
+    lev_R, lev_p, par_R, par_p = [eye], [zero], [], []
+    a = 0
+    for pp, (mode, st) in zip(cm.level_parent_pos, cm.level_modes):
+        n = pp.numel()
+        prevR, prevp = lev_R[-1], lev_p[-1]
+        if mode == "root":
+            PR, Pp = eye.expand(B, n, 3, 3), zero.expand(B, n, 3)
+        elif mode == "slice":
+            PR, Pp = prevR[:, st:st + n], prevp[:, st:st + n]
+        else:
+            PR, Pp = prevR[:, pp], prevp[:, pp]
+        WR, Wp = _compose(PR, Pp, R[:, a:a + n], p[:, a:a + n])
+        a += n
+        lev_R.append(WR)
+        lev_p.append(Wp)
+        if want_jac:
+            par_R.append(PR)
+            par_p.append(Pp)
+    catR = torch.cat(lev_R, 1)
+    catp = torch.cat(lev_p, 1)
     # markers
     if offsets is None:
         off = cm.marker_offset * (scale[:, cm.marker_seg] if scale is not None else 1.0)
     else:
         off = offsets
-    x = (seg_R[:, cm.marker_seg] @ off.unsqueeze(-1)).squeeze(-1) + seg_p[:, cm.marker_seg]
+    mp = cm.marker_pos
+    x = (catR[:, mp] @ off.unsqueeze(-1)).squeeze(-1) + catp[:, mp]
     if not want_jac:
-        return Pose(seg_R, seg_p, x)
-    # each step's frame in ground: parent segment pose o joint prefix before the step
-    ps_ = cm.joint_parent_seg[cm.step_joint]
-    PRk = seg_R[:, ps_]
-    w = (PRk @ w_loc.unsqueeze(-1)).squeeze(-1)
-    oW = (PRk @ o_loc.unsqueeze(-1)).squeeze(-1) + seg_p[:, ps_]
-    return Pose(seg_R, seg_p, x, w, oW, dv, sk)
+        return Pose(catR, catp, cm.seg_perm, x)
+    # each step's frame in ground: parent pose of its joint o joint prefix before the step;
+    # per slot the joints are a prefix of jorder, so the parents are a contiguous view
+    PRj = torch.cat(par_R, 1)[:, cm.jorder_level_pos]
+    Ppj = torch.cat(par_p, 1)[:, cm.jorder_level_pos]
+    ws, os_ = [], []
+    for n, wl, ol in zip(cm.slot_n, w_loc, o_loc):
+        ws.append((PRj[:, :n] @ wl.unsqueeze(-1)).squeeze(-1))
+        os_.append((PRj[:, :n] @ ol.unsqueeze(-1)).squeeze(-1) + Ppj[:, :n])
+    inv_so = cm.slot_order_inverse
+    w = torch.cat(ws, 1)[:, inv_so]
+    oW = torch.cat(os_, 1)[:, inv_so]
+    return Pose(catR, catp, cm.seg_perm, x, w, oW, dv, sk)
 
 
 def _jacobian(cm: CompiledModel, ps: Pose, drivers):
