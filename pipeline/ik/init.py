@@ -37,6 +37,45 @@ def _tiny(t: torch.Tensor) -> float:
     return torch.finfo(t.dtype).tiny
 
 
+def _sym3_top2(G: torch.Tensor):
+    """Two largest eigenpairs of symmetric PSD ``G (B, 3, 3)`` in closed form.
+
+    Eigenvalues by the trigonometric solution of the characteristic cubic (Smith 1961),
+    eigenvectors as the best-conditioned cross product of two rows of ``G - l I`` (Kopp
+    2008).  Returns ``(l (B, 3) descending, v1 (B, 3), v2 (B, 3), ok (B,))``; ``ok`` is
+    False where the two top eigenvalues (nearly) coincide -- those frames need eigh.
+    """
+    m = G.diagonal(dim1=1, dim2=2).sum(-1) / 3.0
+    K = G - m.view(-1, 1, 1) * torch.eye(3, dtype=G.dtype)
+    p = (K * K).sum((1, 2)) / 6.0
+    q = torch.linalg.det(K) / 2.0
+    sp = p.clamp_min(_tiny(p)).sqrt()
+    phi = torch.acos((q / sp ** 3).clamp(-1.0, 1.0)) / 3.0
+    l1 = m + 2.0 * sp * torch.cos(phi)
+    l3 = m + 2.0 * sp * torch.cos(phi + 2.0 * math.pi / 3.0)
+    l2 = 3.0 * m - l1 - l3
+    eye = torch.eye(3, dtype=G.dtype)
+
+    def vec(lam):
+        A = G - lam.view(-1, 1, 1) * eye
+        c = torch.stack([torch.linalg.cross(A[:, 0], A[:, 1]), torch.linalg.cross(A[:, 0], A[:, 2]),
+                         torch.linalg.cross(A[:, 1], A[:, 2])], 1)  # (B, 3, 3)
+        n = c.norm(dim=-1)
+        best = n.argmax(1)
+        v = c[torch.arange(c.shape[0]), best]
+        return v / n.amax(1).clamp_min(_tiny(n)).unsqueeze(-1), n.amax(1)
+
+    v1, n1 = vec(l1)
+    v2, n2 = vec(l2)
+    v2 = torch.nn.functional.normalize(v2 - (v1 * v2).sum(-1, keepdim=True) * v1, dim=-1)
+    scale = l1.abs().clamp_min(_tiny(l1))
+    # the trigonometric eigenvalues carry ~1e-10 relative absolute error: a tiny second
+    # eigenvalue (near-collinear cluster) or near-repeated ones go to eigh
+    ok = ((l1 - l2) > 1e-6 * scale) & (l2 > 1e-6 * scale) & ((l2 - l3) > 1e-6 * scale) \
+        & (n1 > 1e-12 * scale ** 2) & (n2 > 1e-12 * scale ** 2)
+    return torch.stack([l1, l2, l3], -1), v1, v2, ok
+
+
 def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     """Weighted rigid fit ``Y ~ R P + t``: ``P, Y (B, N, 3)``, ``w (B, N)`` -> ``R (B,3,3), t (B,3), ok (B,)``.
 
@@ -52,9 +91,15 @@ def kabsch(P: torch.Tensor, Y: torch.Tensor, w: torch.Tensor):
     yc = (wn * Y).sum(1, keepdim=True)
     # the 3x3 algebra in float64 whatever the input: eig(H^T H) squares the condition number
     Hm = (((P - pc) * wn).transpose(1, 2) @ (Y - yc)).double()  # (B, 3, 3)
-    ev, V = torch.linalg.eigh(Hm.transpose(1, 2) @ Hm)  # ascending
-    V = V.flip(-1)
-    sv = ev.flip(-1).clamp_min(0).sqrt()  # singular values, descending
+    G = Hm.transpose(1, 2) @ Hm
+    ev, v1, v2, fine = _sym3_top2(G)
+    V = torch.stack([v1, v2, torch.linalg.cross(v1, v2)], -1)
+    if not bool(fine.all()):  # (nearly) repeated top eigenvalues: LAPACK for those frames
+        i = (~fine).nonzero().flatten()
+        e_i, V_i = torch.linalg.eigh(G[i])
+        ev, V = ev.clone(), V.clone()
+        ev[i], V[i] = e_i.flip(-1), V_i.flip(-1)
+    sv = ev.clamp_min(0).sqrt()  # singular values, descending
     u1 = (Hm @ V[..., 0:1]).squeeze(-1) / sv[:, 0:1].clamp_min(_tiny(sv))
     u2 = (Hm @ V[..., 1:2]).squeeze(-1) / sv[:, 1:2].clamp_min(_tiny(sv))
     u2 = torch.nn.functional.normalize(u2 - (u1 * u2).sum(-1, keepdim=True) * u1, dim=-1)

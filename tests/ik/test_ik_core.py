@@ -50,6 +50,16 @@ def test_kabsch_recovers_rigid_motion():
     R2, t2, ok = kabsch(P, Y, w)
     assert ok.all()
     assert torch.allclose(R2, R, atol=1e-12) and torch.allclose(t2, t, atol=1e-12)
+    # planar 3-marker clusters (a pelvis) and a symmetric cluster (repeated eigenvalues)
+    P3 = P[:, :3].clone()
+    P3[..., 2] = 0
+    Y3 = (R.unsqueeze(1) @ P3.unsqueeze(-1)).squeeze(-1) + t.unsqueeze(1)
+    R3, _, ok = kabsch(P3, Y3, torch.ones(50, 3, dtype=F64))
+    assert ok.all() and torch.allclose(R3, R, atol=1e-9)
+    sym = torch.tensor([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=F64).expand(50, 4, 3) * 0.1
+    Ys = (R.unsqueeze(1) @ sym.unsqueeze(-1)).squeeze(-1)
+    Rs, _, ok = kabsch(sym, Ys, torch.ones(50, 4, dtype=F64))
+    assert ok.all() and torch.allclose(Rs, R, atol=1e-9)
     # collinear and too-few point sets are reported, not trusted
     line = torch.linspace(0, 1, 4, dtype=F64).reshape(1, 4, 1) * torch.tensor([1.0, 2.0, 3.0], dtype=F64)
     _, _, ok = kabsch(line, line, torch.ones(1, 4, dtype=F64))
