@@ -47,6 +47,10 @@ SETUP_2392 = OS / "gait2392/subject01_Setup_IK.xml"
 TRC_2392 = OS / "gait2392/subject01_walk1.trc"
 
 
+#: timed repetitions per tool and case (best kept): the machine's speed drifts ~30 %
+REPEATS = 3
+
+
 def tune_malloc() -> None:
     """glibc: keep large blocks instead of returning them to the OS (IK_SPEED.md)."""
     try:
@@ -123,8 +127,11 @@ def opensim_case(case, model, model_osim: Path, trc: Path, w, tasks, t_range, Y,
     """``renamed``: our name -> name written into the .osim (OpenSim forbids some characters)."""
     rn = renamed or {}
     names = [rn.get(m.name, m.name) for m in model.markers]
-    sec, mot = _opensim_ik(model_osim, trc, dict(zip(names, w.tolist())),
-                           tuple((rn.get(t.name, t.name), t.weight) for t in tasks), t_range, tmp)
+    sec = float("inf")
+    for _ in range(REPEATS):  # best of REPEATS: the machine's speed drifts within minutes
+        s_, mot = _opensim_ik(model_osim, trc, dict(zip(names, w.tolist())),
+                              tuple((rn.get(t.name, t.name), t.weight) for t in tasks), t_range, tmp)
+        sec = min(sec, s_)
     if rn:
         back = {v: k for k, v in rn.items()}
         mot = dataclasses.replace(mot, names=tuple(back.get(n, n) for n in mot.names))
@@ -149,9 +156,11 @@ def ours_case(case, model, Y, mask, w, tasks, dtype, n_frames=None, noise=1e-3, 
         Mt = Mt.repeat(reps, 1)[:n_frames]
     opts = IKOptions(dtype=dtype)
     solve_ik(model, Yt[:64], Mt[:64], weights=w, coordinate_tasks=tasks, options=opts)  # warm-up
-    t0 = time.perf_counter()
-    r = solve_ik(model, Yt, Mt, weights=w, coordinate_tasks=tasks, options=opts)
-    sec = time.perf_counter() - t0
+    sec = float("inf")
+    for _ in range(REPEATS if Yt.shape[0] <= 20_000 else 2):
+        t0 = time.perf_counter()
+        r = solve_ik(model, Yt, Mt, weights=w, coordinate_tasks=tasks, options=opts)
+        sec = min(sec, time.perf_counter() - t0)
     s = r.summary()
     return emit({"case": case, "tool": f"ours_{dtype}", "frames": int(Yt.shape[0]),
                  "coordinates": len(model.coordinates), "markers": int((torch.as_tensor(w) > 0).sum()),
@@ -175,11 +184,13 @@ def biorbd_case(case, model, Y, mask, n_frames):
     import contextlib
     import io
 
-    ik = biorbd.InverseKinematics(bm, np.ascontiguousarray(Yn.transpose(2, 1, 0)))
-    t0 = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()):  # it prints a line every 100 frames
-        qb = ik.solve("lm")
-    sec = time.perf_counter() - t0
+    sec = float("inf")
+    for _ in range(REPEATS):
+        ik = biorbd.InverseKinematics(bm, np.ascontiguousarray(Yn.transpose(2, 1, 0)))
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):  # it prints a line every 100 frames
+            qb = ik.solve("lm")
+        sec = min(sec, time.perf_counter() - t0)
     q = np.tile(np.array([c.default for c in model.coordinates]), (Yn.shape[0], 1))
     for i, n in enumerate(q_names):
         q[:, model.coordinate_index[n]] = qb[i]
@@ -259,13 +270,17 @@ def full_body(quick: bool, tmp: Path):
     from pipeline.model.loaders import load_model
     from pipeline.model.osim_writer import write_osim
 
-    # fingers locked (gait labs rarely track them; OpenSim's IK also stalls on the finger
-    # chains from the default pose); wrists, arms, neck, trunk and legs free
+    # fingers locked (gait labs rarely track them); decoupled, i.e. one joint per
+    # coordinate (the lumbar/neck share of the upper joints frozen at the default pose):
+    # OpenSim's IK mis-solves the coupler constraints the distributed joints need in .osim
+    # (lumbar off by up to 23 deg, 163 mm RMS, measured), and biorbd cannot express them.
+    from .biomod import decouple
+
     fb = load_model(ROOT / "configs/models/full_body.toml")
-    model = dataclasses.replace(fb, coordinates=tuple(
+    model = decouple(dataclasses.replace(fb, coordinates=tuple(
         dataclasses.replace(c, locked=c.locked or (c.component in ("right_hand", "left_hand")
                                                    and not c.name.startswith("wrist")))
-        for c in fb.coordinates))
+        for c in fb.coordinates)))
     n_os = 200 if quick else 500
     q = smooth_motion(model, n_os)
     x = fk(model, q, segments=False).markers
@@ -276,10 +291,11 @@ def full_body(quick: bool, tmp: Path):
     names = tuple(res.renamed.get(m.name, m.name) for m in model.markers)
     trial = Trial(tmp / "full_body.trc", "trc", names, (None,) * len(names), Y.numpy(), 100.0)
     trc = write_trc(tmp / "full_body.trc", trial, units="mm")
-    w = torch.tensor([m.weight for m in model.markers], dtype=torch.float64)
+    w = torch.ones(len(model.markers), dtype=torch.float64)  # biorbd's IK is unweighted
     t_range = (0.0, (n_os - 1) / 100.0)
     out = [opensim_case("full_body", model, res.path, trc, w.numpy(), (), t_range, Y.numpy(),
                         mask.numpy(), tmp, res.renamed)]
+    out.append(biorbd_case("full_body", model, Y.numpy(), mask.numpy(), Y.shape[0]))
     for dt in ("float64", "float32"):
         out.append(ours_case("full_body_real_frames", model, Y, mask, w, (), dt)[0])
         out.append(ours_case("full_body", model, Y, mask, w, (), dt,
