@@ -270,13 +270,13 @@ def full_body(quick: bool, tmp: Path):
     from pipeline.model.loaders import load_model
     from pipeline.model.osim_writer import write_osim
 
-    # fingers locked (gait labs rarely track them); decoupled, i.e. one joint per
-    # coordinate (the lumbar/neck share of the upper joints frozen at the default pose):
+    # fingers locked (gait labs rarely track them); the spine and neck consolidated into
+    # one joint each and the knee couplings frozen (biomod.consolidate / decouple):
     # OpenSim's IK mis-solves the coupler constraints the distributed joints need in .osim
     # (lumbar off by up to 23 deg, 163 mm RMS, measured), and biorbd cannot express them.
-    from .biomod import decouple
+    from .biomod import consolidate, decouple
 
-    fb = load_model(ROOT / "configs/models/full_body.toml")
+    fb = consolidate(load_model(ROOT / "configs/models/full_body.toml"))
     model = decouple(dataclasses.replace(fb, coordinates=tuple(
         dataclasses.replace(c, locked=c.locked or (c.component in ("right_hand", "left_hand")
                                                    and not c.name.startswith("wrist")))

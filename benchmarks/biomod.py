@@ -20,7 +20,37 @@ import numpy as np
 from pipeline.model.functions import evaluate
 from pipeline.model.spec import Constant, Model, Transform
 
-__all__ = ["decouple", "to_biomod", "q_to_biorbd"]
+__all__ = ["consolidate", "decouple", "to_biomod", "q_to_biorbd"]
+
+
+def consolidate(model: Model) -> Model:
+    """Move a coordinate distributed over several joints by linear shares (the spine and
+    neck of our full-body model) into its first joint: that step gets the summed slope
+    (1 = a plain DOF), the later shares become 0.  Other steps are unchanged."""
+    from pipeline.model.spec import Linear
+
+    shares: dict[str, list] = {}
+    for j in model.joints:
+        for t in j.transforms:
+            if t.coordinate is not None and t.kind == "rotation" and isinstance(t.function, Linear) \
+                    and t.function.intercept == 0.0:
+                shares.setdefault(t.coordinate, []).append(t.function.slope)
+    total = {c: sum(v) for c, v in shares.items() if len(v) > 1}
+    seen: set[str] = set()
+    joints = []
+    for j in model.joints:
+        steps = []
+        for t in j.transforms:
+            c = t.coordinate
+            if c in total and t.kind == "rotation" and isinstance(t.function, Linear):
+                if c in seen:
+                    t = Transform(t.kind, t.axis, Constant(0.0))
+                else:
+                    seen.add(c)
+                    t = dataclasses.replace(t, function=Linear(total[c], 0.0))
+            steps.append(t)
+        joints.append(dataclasses.replace(j, transforms=tuple(steps)))
+    return dataclasses.replace(model, name=model.name + "_consolidated", joints=tuple(joints))
 
 
 def decouple(model: Model) -> Model:
