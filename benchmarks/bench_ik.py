@@ -331,8 +331,9 @@ def scaling_child(frames: int, subjects: int, dtype: str) -> None:
     reps = per // Y.shape[0] + 1
     Yt = Y.to(dt).repeat(reps, 1, 1)[:per].unsqueeze(0).repeat(subjects, 1, 1, 1)
     Mt = mask.repeat(reps, 1)[:per].unsqueeze(0).repeat(subjects, 1, 1)
-    g = torch.Generator().manual_seed(0)
-    scale = 1 + 0.05 * torch.randn(subjects, len(model.segments), 3, generator=g, dtype=torch.float64)
+    # per-subject scale factors through the scaled code path, all 1: the data are the same
+    # recording, so random factors would only make a worse-fitting problem (more iterations)
+    scale = torch.ones(subjects, len(model.segments), 3, dtype=torch.float64)
     base_rss = _vm_hwm_kib()
     t0 = time.perf_counter()
     r = solve_ik(model, Yt, Mt, scale=scale, weights=w, coordinate_tasks=tasks,
