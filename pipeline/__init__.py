@@ -12,7 +12,7 @@ Public API (imported lazily so ``import pipeline`` stays fast)::
 
 from __future__ import annotations
 
-import importlib
+from ._lazy import lazy_exports
 
 from .errors import (  # noqa: F401  (re-exported)
     ConfigError,
@@ -42,15 +42,4 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    try:
-        modname = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'pipeline' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(modname), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())

@@ -13,7 +13,7 @@ resume rules: ``docs/archive.md``.  Imports are lazy so that
 
 from __future__ import annotations
 
-import importlib
+from .._lazy import lazy_exports
 
 __all__ = ["run_archive", "RunSummary", "discover_archive", "FoundSession", "Manifest", "RunOptions"]
 
@@ -21,15 +21,4 @@ _LAZY = {"run_archive": ".runner", "RunSummary": ".runner", "discover_archive": 
          "FoundSession": ".discover", "Manifest": ".manifest", "RunOptions": ".options"}
 
 
-def __getattr__(name: str):
-    try:
-        mod = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'pipeline.archive' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())

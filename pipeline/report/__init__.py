@@ -12,7 +12,7 @@ Imports are lazy so that ``pipeline.config`` can import :mod:`.options` cheaply.
 
 from __future__ import annotations
 
-import importlib
+from .._lazy import lazy_exports
 
 __all__ = ["subject_tables", "write_static_outputs", "write_subject_outputs", "compute_qc", "write_qc",
            "QCResult", "write_report", "QCOptions"]
@@ -22,15 +22,4 @@ _LAZY = {"subject_tables": ".tables", "write_static_outputs": ".subject_files",
          "QCResult": ".qc", "write_report": ".html", "QCOptions": ".options"}
 
 
-def __getattr__(name: str):
-    try:
-        mod = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'pipeline.report' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())
