@@ -1,9 +1,10 @@
 """What the IK solver needs to know about a compiled model, computed once.
 
 * ``marker_joint (M, J)``: 1 where marker m is moved by joint j (m in j's subtree);
-* step pairs ``(a, b)`` whose Gauss-Newton block ``J_aᵀ W J_b`` can be non-zero:
-  both steps have a coordinate and joint(a) is joint(b) or one of its ancestors
-  (on different branches no marker moves with both, so the block is zero);
+* masks of step (and unit) pairs whose Gauss-Newton block ``J_aᵀ W J_b`` can be
+  non-zero: joint(a) is joint(b) or one of its ancestors, or the reverse (on different
+  branches no marker moves with both, so the block is zero); units = (joint,
+  coordinate) pairs, whose steps share a subtree;
 * the **root cluster**: markers rigidly attached to the first segment whose
   pose is set by exactly three translational and three rotational DOFs from
   ground (the pelvis), used for the closed-form initial guess.
@@ -23,10 +24,6 @@ __all__ = ["IKStructure", "ik_structure"]
 @dataclass(frozen=True, eq=False)
 class IKStructure:
     marker_joint: torch.Tensor  # (M, J) float64 0/1
-    pair_a: torch.Tensor  # (P,) long: step indices, a is (ancestor-or-same joint of) b
-    pair_b: torch.Tensor  # (P,) long
-    pair_weight: torch.Tensor  # (P,) 1 for a == b, 2 otherwise (symmetric counterpart)
-    coord_steps: torch.Tensor  # (Kc,) steps that have a coordinate
     root_segment: int | None  # segment index of the root cluster, None if no free root
     root_rot_steps: torch.Tensor  # (3,) steps: the three root rotations in chain order
     root_trans_steps: torch.Tensor  # (3,) steps: the three root translations
@@ -35,7 +32,6 @@ class IKStructure:
     marker_step: torch.Tensor  # (M, K) float64 0/1: marker m moved by step k's joint
     step_above: torch.Tensor  # (K, K) bool: joint(a) is joint(b) or an ancestor of it
     step_related: torch.Tensor  # (K, K) bool: step_above or its transpose
-    step_coord_onehot: torch.Tensor  # (K, C) float64: static driver of each step
     # units: (joint, coordinate) pairs -- steps of one coordinate in one joint share a subtree
     step_unit: torch.Tensor  # (K, U) float64 0/1 (rows of constant steps are 0)
     marker_unit: torch.Tensor  # (M, U) float64 0/1
@@ -98,23 +94,10 @@ def ik_structure(cm: CompiledModel) -> IKStructure:
     child = cm.joint_child_seg
     # anc[j1, j2]: joint j1 is joint j2 or one of its ancestors
     anc = sub[child].transpose(0, 1).clone()  # anc[j1, j2] = child(j2) in subtree(j1)
-    coord_steps = torch.nonzero(cm.step_coord >= 0).flatten()
-    sj = cm.step_joint[coord_steps]
-    A = anc[sj][:, sj]  # (Kc, Kc): step a's joint is ancestor-or-same of step b's joint
-    # keep each unordered pair once: a's joint strictly above b's, or same joint with a <= b
-    same = sj.unsqueeze(1) == sj.unsqueeze(0)
-    idx = torch.arange(coord_steps.numel())
-    keep = (A & ~same) | (same & (idx.unsqueeze(1) <= idx.unsqueeze(0)))
-    ia, ib = torch.nonzero(keep, as_tuple=True)
-    pa, pb = coord_steps[ia], coord_steps[ib]
-    pw = torch.where(pa == pb, 1.0, 2.0).to(torch.float64)
     root = _root_cluster(cm)
     empty = torch.zeros(0, dtype=torch.long)
     marker_step = marker_joint[:, cm.step_joint]
     above = anc[cm.step_joint][:, cm.step_joint]
-    onehot = torch.zeros(cm.step_coord.numel(), cm.n_coords, dtype=torch.float64)
-    has = cm.step_coord >= 0
-    onehot[torch.nonzero(has).flatten(), cm.step_coord[has]] = 1.0
     pairs = sorted({(int(cm.step_joint[k]), int(cm.step_coord[k])) for k in range(cm.step_coord.numel())
                     if int(cm.step_coord[k]) >= 0}, key=lambda jc: (jc[1], jc[0]))
     U = len(pairs)
@@ -127,15 +110,14 @@ def ik_structure(cm: CompiledModel) -> IKStructure:
     uj = torch.tensor([j for j, _ in pairs], dtype=torch.long)
     uc = torch.tensor([c for _, c in pairs], dtype=torch.long)
     u_above = anc[uj][:, uj]
-    dense = (marker_step, above, above | above.T, onehot, step_unit, marker_joint[:, uj],
+    dense = (marker_step, above, above | above.T, step_unit, marker_joint[:, uj],
              u_above, u_above | u_above.T, uc, bool(U == cm.n_coords and torch.equal(uc, torch.arange(U))))
     if root is None:
-        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, None, empty, empty, empty, empty,
-                         *dense)
+        st = IKStructure(marker_joint, None, empty, empty, empty, empty, *dense)
     else:
         s, rot, tr, members = root
         steps = torch.tensor(rot + tr, dtype=torch.long)
-        st = IKStructure(marker_joint, pa, pb, pw, coord_steps, s, torch.tensor(rot), torch.tensor(tr),
+        st = IKStructure(marker_joint, s, torch.tensor(rot), torch.tensor(tr),
                          torch.tensor(members, dtype=torch.long), cm.step_coord[steps], *dense)
     object.__setattr__(cm, "_ik_structure", st)
     return st
