@@ -42,12 +42,35 @@ def _cross(a, b):
     return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], 1)
 
 
+def _subset(cm: CompiledModel, st: IKStructure, coords: torch.Tensor | None):
+    """Unit tables restricted to the units of ``coords`` (cached per coordinate set)."""
+    key = None if coords is None else tuple(coords.tolist())
+    cache = st.__dict__.setdefault("_subsets", {})
+    if key in cache:
+        return cache[key]
+    C = cm.n_coords
+    idx = torch.arange(C) if coords is None else coords
+    pos = torch.full((C,), -1, dtype=torch.long)
+    pos[idx] = torch.arange(idx.numel())
+    keep = pos[st.unit_coord] >= 0
+    uc = pos[st.unit_coord[keep]]
+    direct = bool(keep.all()) and st.units_are_coords and coords is None
+    out = (st.step_unit[:, keep], st.marker_unit[:, keep], st.unit_above[keep][:, keep],
+           st.unit_related[keep][:, keep], None if direct else
+           torch.nn.functional.one_hot(uc, idx.numel()).to(torch.float64), pos)
+    cache[key] = out
+    return out
+
+
 def normal_equations(cm: CompiledModel, st: IKStructure, ps: Pose, y: torch.Tensor,
-                     w: torch.Tensor, drivers: torch.Tensor | None = None):
-    """``H (B, C, C)``, ``g (B, C)`` and the marker cost ``E (B,)`` at pose ``ps``.
+                     w: torch.Tensor, drivers: torch.Tensor | None = None,
+                     coords: torch.Tensor | None = None):
+    """``H (B, n, n)``, ``g (B, n)`` and the marker cost ``E (B,)`` at pose ``ps``.
 
     ``y (B, M, 3)`` targets; ``w (B, M)`` weights normalised to sum 1 per frame
-    (0 = missing).  ``H = J^T W J``, ``g = J^T W r`` with ``r = x - y``;
+    (0 = missing).  ``H = J^T W J``, ``g = J^T W r`` with ``r = x - y`` over the
+    coordinates ``coords (n,)`` (default all C; the solver passes the ones free
+    somewhere in its batch, so locked finger chains cost nothing);
     ``drivers (B, K)`` maps steps to coordinates when fallbacks are in use.
     """
     x = ps.x
@@ -75,18 +98,20 @@ def normal_equations(cm: CompiledModel, st: IKStructure, ps: Pose, y: torch.Tens
     om = torch.where(rot, wv * dv, torch.zeros((), dtype=dt))
     v = torch.where(rot, _cross(o, wv), wv * ps.sk.unsqueeze(1)) * dv
     xi = torch.cat([om, v], 1)  # (B, 6, K)
+    SU, MU, above, related, UC, pos = _subset(cm, st, coords)
     if drivers is None:
         # static drivers: merge each (joint, coordinate) unit's steps first -- they share a
         # subtree, hence Phi; units are the coordinates when each lives in one joint
-        SU = st.step_unit.to(dt)
-        H, g = _blocks(xi @ SU, feat @ st.marker_unit.to(dt), st.unit_above, st.unit_related)
-        if st.units_are_coords:
+        H, g = _blocks(xi @ SU.to(dt), feat @ MU.to(dt), above, related)
+        if UC is None:
             return H, g, E
-        UC = torch.nn.functional.one_hot(st.unit_coord, cm.n_coords).to(dt)  # (U, C)
+        UC = UC.to(dt)  # (U, n)
         return UC.T @ H @ UC, g @ UC, E
     Hk, gk = _blocks(xi, feat @ st.marker_step.to(dt), st.step_above, st.step_related)
-    S = torch.nn.functional.one_hot(drivers, cm.n_coords).to(dt)
-    S = S * (cm.step_coord >= 0).to(dt).view(1, -1, 1)
+    n = int((pos >= 0).sum())
+    col = pos[drivers]  # (B, K): reduced column of each step's driver, -1 if not solved
+    S = torch.nn.functional.one_hot(col.clamp_min(0), n).to(dt)
+    S = S * ((cm.step_coord >= 0).view(1, -1) & (col >= 0)).to(dt).unsqueeze(-1)
     return S.transpose(1, 2) @ Hk @ S, (gk.unsqueeze(1) @ S).squeeze(1), E
 
 

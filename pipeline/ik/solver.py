@@ -138,30 +138,43 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
     Y, Wn, Sc, Of, Tr = y[alive], wn[alive], sel(scale, alive), sel(offsets, alive), tr[alive]
     Dr = sel(drivers, alive)
 
+    # solve only the coordinates free somewhere in this batch (locked finger chains, parts
+    # not loaded): H, g and every step below live on these n columns ``ic`` of q
+    ic = torch.nonzero(free[alive].any(0)).flatten()
+    n_c = ic.numel()
+    twr = tw[ic]
+    if n_c == 0:  # nothing to solve: the start is the answer
+        ps = pose(cm, q, Sc, Of, Dr)
+        d = (ps.x - Y) ** 2
+        cost_out[alive] = (Wn * d.sum(-1)).sum(-1)
+        status[alive] = 0
+        return LMOutput(q_out, cost_out, it_out, status, observable)
+
     def linearise(qq, Y_, W_, S_, O_, T_, D_):
         ps = pose(cm, qq, S_, O_, D_, twists=True)
-        H, g, E = normal_equations(cm, st, ps, Y_, W_, D_)
-        d = qq - T_
-        E = E + (tw * d * d).sum(-1)
-        g = g + tw * d
-        H = H + torch.diag_embed(tw.expand_as(qq))
+        H, g, E = normal_equations(cm, st, ps, Y_, W_, D_, coords=ic)
+        d = (qq - T_)[:, ic]
+        E = E + (twr * d * d).sum(-1)
+        g = g + twr * d
+        H = H + torch.diag_embed(twr.expand_as(d))
         return H, g, E
 
     H, g, E = linearise(q, Y, Wn, Sc, Of, Tr, Dr)
-    diagH = H.diagonal(dim1=1, dim2=2) - tw
+    diagH = H.diagonal(dim1=1, dim2=2) - twr
     obs = diagH > opt.observability
-    observable[alive] = obs
-    Fr = free[alive] & (obs | (tw > 0))
+    observable[alive.unsqueeze(1), ic] = obs
+    Fr = free[alive][:, ic] & (obs | (twr > 0))
     lam = torch.full((alive.numel(),), opt.lambda0, dtype=dt)
     nu = torch.full_like(lam, 2.0)
     iters = torch.zeros(alive.numel(), dtype=torch.int32)
-    eye = torch.eye(C, dtype=dt)
-    lo_, hi_ = lo.unsqueeze(0), hi.unsqueeze(0)
+    eye = torch.eye(n_c, dtype=dt)
+    lo_, hi_ = lo[ic].unsqueeze(0), hi[ic].unsqueeze(0)
 
     for _ in range(opt.max_iterations):
         n = q.shape[0]
         # coordinates held this step: not free, or at a bound with the gradient pushing out
-        held = ~Fr | ((q <= lo_) & (g > 0)) | ((q >= hi_) & (g < 0))
+        qr = q[:, ic]
+        held = ~Fr | ((qr <= lo_) & (g > 0)) | ((qr >= hi_) & (g < 0))
         keep = (~held).to(dt)
         if bool(held.any()):
             Hs = H * keep.unsqueeze(1) * keep.unsqueeze(2) + torch.diag_embed(held.to(dt))
@@ -175,11 +188,11 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         L = torch.where(good.view(n, 1, 1), L, eye)
         step = -torch.cholesky_solve(gs.unsqueeze(-1), L).squeeze(-1)
         step = torch.where(good.unsqueeze(-1), step, torch.zeros_like(step))
-        qt = torch.minimum(torch.maximum(q + step, lo_), hi_)
-        hit = (qt != q + step) & ~held
+        qtr = torch.minimum(torch.maximum(qr + step, lo_), hi_)
+        hit = (qtr != qr + step) & ~held
         if bool(hit.any()):
             # coordinates that hit a bound stay there; re-solve the others (projected step)
-            dh = torch.where(hit, qt - q, torch.zeros_like(q))
+            dh = torch.where(hit, qtr - qr, torch.zeros_like(qr))
             held2 = held | hit
             keep2 = (~held2).to(dt)
             Hs2 = H * keep2.unsqueeze(1) * keep2.unsqueeze(2) + torch.diag_embed(held2.to(dt))
@@ -189,8 +202,10 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
             ok2 = (info2 == 0) & hit.any(-1)
             L2 = torch.where(ok2.view(n, 1, 1), L2, eye)
             s2 = -torch.cholesky_solve(gs2.unsqueeze(-1), L2).squeeze(-1) + dh
-            qt = torch.where(ok2.unsqueeze(-1), torch.minimum(torch.maximum(q + s2, lo_), hi_), qt)
-        step = qt - q
+            qtr = torch.where(ok2.unsqueeze(-1), torch.minimum(torch.maximum(qr + s2, lo_), hi_), qtr)
+        step = qtr - qr
+        qt = q.clone()
+        qt[:, ic] = qtr
         # held coordinates have step 0, so Hs (identity on them) gives the model decrease
         pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n))
         small_g = gs.abs().amax(-1) <= opt.gtol
@@ -232,9 +247,9 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
             idx = alive[done]
             # final observability: moves some observed marker, and not only jointly determined
             Hd_ = H[done]
-            diag_m = Hd_.diagonal(dim1=1, dim2=2) - tw
+            diag_m = Hd_.diagonal(dim1=1, dim2=2) - twr
             nul = _null_participants(Hd_, Fr[done], opt.rank_tol)
-            observable[idx] = (diag_m > opt.observability) & ~nul
+            observable[idx.unsqueeze(1), ic] = (diag_m > opt.observability) & ~nul
             q_out[idx] = q[done]
             cost_out[idx] = E[done]
             it_out[idx] = iters[done]
@@ -250,6 +265,7 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         q_out[alive] = q
         cost_out[alive] = E
         it_out[alive] = iters
-        diag_m = H.diagonal(dim1=1, dim2=2) - tw
-        observable[alive] = (diag_m > opt.observability) & ~_null_participants(H, Fr, opt.rank_tol)
+        diag_m = H.diagonal(dim1=1, dim2=2) - twr
+        observable[alive.unsqueeze(1), ic] = (diag_m > opt.observability) & \
+            ~_null_participants(H, Fr, opt.rank_tol)
     return LMOutput(q_out, cost_out, it_out, status, observable)
