@@ -160,6 +160,8 @@ def solve_ik(model: Model | CompiledModel, targets: torch.Tensor, mask: torch.Te
     if active is not None:
         free = free & torch.as_tensor(active, dtype=torch.bool).expand(S, -1)
     drivers_s = cm.drivers(free) if active is not None else None
+    if drivers_s is not None and bool((drivers_s == cm.step_coord.clamp_min(0)).all()):
+        drivers_s = None  # no fallback changes a driver: the faster static-driver path
     task_w = torch.zeros(C, dtype=dt)
     task_r = cm.coord_default.to(dt).clone()
     for t in coordinate_tasks:
