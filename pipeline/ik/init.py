@@ -273,7 +273,7 @@ def initial_guess(cm: CompiledModel, st: IKStructure, y: torch.Tensor, w: torch.
         from .init_chains import chain_guess, chain_structure
 
         ci = chain_structure(cm, st.root_segment)
-        out = chain_guess(cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment)
+        out = chain_guess(cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment, p_t)
     return out, ok
 
 

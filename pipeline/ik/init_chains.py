@@ -147,11 +147,14 @@ def _rot(b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, root_ok,
                 y: torch.Tensor, w: torch.Tensor, q: torch.Tensor, ps0, inv,
-                root_segment: int | None) -> torch.Tensor:
+                root_segment: int | None, root_p: torch.Tensor | None = None) -> torch.Tensor:
     """``q (B, C)`` with the chain coordinates filled in (a new tensor).
 
     ``ps0``: an FK pose (per frame, or per subject with ``inv (B,)`` mapping frames to its
     rows) -- only the rigid cluster geometry is read; ``y (B, M, 3)``, ``w (B, M)``.
+    A segment whose cluster has fewer than 3 observed markers in a frame (an upper arm
+    with only its elbow markers) gets its joint centre as an extra point: its position is
+    fixed in the anchor above, whose pose is known (rotations-only chains).
     """
     from .init import cluster_local
 
@@ -159,18 +162,36 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
         return q
     B, dt = y.shape[0], y.dtype
     q = q.clone()
-    rots: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-    if root_segment is not None and root_R is not None:
-        rots[root_segment] = (root_R, root_ok)
-    for s, mk in zip(ci.anchors, ci.anchor_markers):
-        R, _, ok = kabsch(cluster_local(ps0, s, mk, inv), y[:, mk], w[:, mk])
-        rots[s] = (R, ok)
+    rots: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+    if root_segment is not None and root_R is not None and root_p is not None:
+        rots[root_segment] = (root_R, root_p, root_ok)
+    parent_of = {ch.segment: ch.anchor for ch in ci.chains}
+    for s, mk in zip(ci.anchors, ci.anchor_markers):  # segment order: parents come first
+        local = cluster_local(ps0, s, mk, inv)
+        R, t, ok = kabsch(local, y[:, mk], w[:, mk])
+        a = parent_of.get(s)
+        if a in rots and not bool(ok.all()):
+            Ra, ta, oka = rots[a]
+            Ra0, pa0 = ps0.frame(a)
+            _, ps0_s = ps0.frame(s)
+            o_in_a = (Ra0.transpose(1, 2) @ (ps0_s - pa0).unsqueeze(-1)).squeeze(-1)
+            o_in_a = o_in_a if inv is None else o_in_a[inv]
+            centre = (Ra @ o_in_a.unsqueeze(-1)).squeeze(-1) + ta  # (B, 3) joint centre in ground
+            P2 = torch.cat([local, torch.zeros_like(local[:, :1])], 1)
+            Y2 = torch.cat([y[:, mk], centre.unsqueeze(1)], 1)
+            w2 = torch.cat([w[:, mk], w[:, mk].amax(1, keepdim=True).clamp_min(1.0)], 1)
+            R2, t2, ok2 = kabsch(P2, Y2, w2)
+            use = ~ok & ok2 & oka
+            R = torch.where(use.view(-1, 1, 1), R2, R)
+            t = torch.where(use.unsqueeze(-1), t2, t)
+            ok = ok | use
+        rots[s] = (R, t, ok)
     lo, hi = cm.coord_min.to(dt), cm.coord_max.to(dt)
     for ch in ci.chains:
         if ch.anchor not in rots:
             continue
-        Ra, oka = rots[ch.anchor]
-        Rs, oks = rots[ch.segment]
+        Ra, _, oka = rots[ch.anchor]
+        Rs, _, oks = rots[ch.segment]
         ok = oka & oks
         if not bool(ok.any()):
             continue

@@ -235,21 +235,41 @@ def test_noisy_errors_within_what_the_noise_implies(noisy_body):
     assert wh(ALPHA / 2) < d2 < wh(1 - ALPHA / 2), (d2, N)
 
 
-def test_arms_down_frame_with_dropouts_fits_exactly():
-    """Frame 90: both elbow markers dropped; from the T-pose default LM used to end with the
-    left arm over the head (8.7 mm RMS on noise-free markers).  The rescue pass re-solves
-    frames whose fit is far worse than their trial's from the neighbours and from the
-    anatomical zero pose."""
+def test_arms_down_frame_with_dropouts_fits_exactly(monkeypatch):
+    """Frame 90: both elbow markers dropped.  The chain start (with joint-centre points for
+    under-marked segments) fits every frame exactly.  A start with the left arm over the head
+    (what an earlier start gave) ends in a local minimum at 8.7 mm RMS on noise-free markers;
+    the rescue pass re-solves frames whose fit is far worse than their trial's from the
+    neighbours and from the anatomical zero pose, and flags them."""
+    import pipeline.ik.api as api
+    from pipeline.ik import IKOptions
+
     o = dataclasses.replace(BASE, noise_mm=0.0, dropout=0.2)
     sj = make_subjects("full_body", 2, 8, options=o)
     tr = sj.motions[0]
     win = slice(80, 101)
-    res = solve_ik(sj.compiled, tr.clean[1:2, win], tr.mask[1:2, win], scale=sj.scale[1:2],
-                   offsets=sj.offsets[1:2])
+    args = (sj.compiled, tr.clean[1:2, win], tr.mask[1:2, win])
+    kw = dict(scale=sj.scale[1:2], offsets=sj.offsets[1:2])
+    res = solve_ik(*args, **kw)
     assert float(res.rms[0, 10]) < 1e-6  # noise-free targets: the true pose fits them exactly
-    assert float(res.rms[res.status == 0].max()) < 1e-6
-    from pipeline.ik import IKOptions
+    # every converged frame fits to well under the stopping tolerance (mtol 20 µm)
+    assert float(res.rms[res.status == 0].max()) < 1e-5
 
-    plain = solve_ik(sj.compiled, tr.clean[1:2, 90:91], tr.mask[1:2, 90:91], scale=sj.scale[1:2],
-                     offsets=sj.offsets[1:2], options=IKOptions(rescue=False))
-    assert float(plain.rms) > 1e-3  # without the rescue the local minimum is still there
+    names = [c.name for c in sj.compiled.model.coordinates]
+    orig = api.initial_guess
+
+    def arm_over_head(*a, **k):  # corrupt frame 90's first start only (not the zero-pose start)
+        q, x = orig(*a, **k)
+        if k.get("chains", True) and q.shape[0] == 21:
+            q = q.clone()
+            for n, deg in (("shoulder_flexion_l", 170), ("shoulder_adduction_l", -20),
+                           ("elbow_flexion_l", 100)):
+                q[10, names.index(n)] = math.radians(deg)
+        return q, x
+
+    monkeypatch.setattr(api, "initial_guess", arm_over_head)
+    plain = solve_ik(*args, **kw, options=IKOptions(rescue=False))
+    assert float(plain.rms[0, 10]) > 5e-3  # the local minimum
+    rescued = solve_ik(*args, **kw)
+    assert float(rescued.rms[0, 10]) < 1e-6
+    assert bool(rescued.init_disagreement[0, 10]) and int(rescued.init_disagreement.sum()) == 1
