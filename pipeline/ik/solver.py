@@ -207,12 +207,16 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         qt = q.clone()
         qt[:, ic] = qtr
         # held coordinates have step 0, so Hs (identity on them) gives the model decrease
-        pred = -(2.0 * (gs * step).sum(-1) + (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n))
+        quad = (step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n)
+        pred = -(2.0 * (gs * step).sum(-1) + quad)
+        # marker motion the step causes (weighted RMS, m): undetermined directions move no marker
+        mstep = torch.sqrt(quad.clamp_min(0))
         small_g = gs.abs().amax(-1) <= opt.gtol
-        tiny = good & (pred >= 0) & ((pred <= opt.ftol * E) | small_g
-                                     | (step.abs().amax(-1) <= opt.xtol * 1e-3))
+        # converged by the model's own prediction: a descent step below a tolerance is taken
+        # without evaluating the trial point (saves the last linearisation of every frame)
+        tiny = good & (pred >= 0) & ((pred <= opt.ftol * E) | small_g | (mstep <= opt.mtol)
+                                     | (step.abs().amax(-1) <= opt.xtol))
         good = good & (pred > 0)
-        # converged by the model's own prediction: no need to evaluate the trial point
         ev = ~tiny
         if bool(ev.all()):
             Ht, gt, Et = linearise(qt, Y, Wn, Sc, Of, Tr, Dr)
@@ -231,17 +235,14 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         lam = torch.where(accept, lam * factor, lam * nu)
         nu = torch.where(accept, torch.full_like(nu, 2.0), nu * 2.0)
         dE = E - Et
-        # marker motion the step caused (weighted RMS, m): undetermined directions move no marker
-        mstep = torch.sqrt((step.unsqueeze(1) @ Hs @ step.unsqueeze(-1)).view(n).clamp_min(0))
-        conv = tiny | (accept & ((step.abs().amax(-1) <= opt.xtol) | (dE <= opt.ftol * E)
-                                 | (mstep <= opt.mtol)))
-        q = torch.where(accept.unsqueeze(-1), qt, q)
+        conv = tiny | (accept & (dE <= opt.ftol * E))
+        q = torch.where((accept | tiny).unsqueeze(-1), qt, q)
         rej = ~accept
         if bool(rej.any()):  # rejections are rare: patch those rows back instead of copying all
             Ht[rej] = H[rej]
             gt[rej] = g[rej]
         H, g = Ht, gt
-        E = torch.where(accept, Et, E)
+        E = torch.where(accept, Et, torch.where(tiny, E - pred, E))
         done = conv | (lam > 1e16)
         if bool(done.any()):
             idx = alive[done]
