@@ -52,9 +52,14 @@ def _subset(cm: CompiledModel, st: IKStructure, coords: torch.Tensor | None):
     idx = torch.arange(C) if coords is None else coords
     pos = torch.full((C,), -1, dtype=torch.long)
     pos[idx] = torch.arange(idx.numel())
-    keep = pos[st.unit_coord] >= 0
+    keep = torch.nonzero(pos[st.unit_coord] >= 0).flatten()
     uc = pos[st.unit_coord[keep]]
-    direct = bool(keep.all()) and st.units_are_coords and coords is None
+    # one unit per solved coordinate (no coordinate in two joints): put the units in
+    # coordinate order, so H needs no reduction
+    direct = uc.numel() == idx.numel() and torch.unique(uc).numel() == uc.numel()
+    if direct:
+        order = torch.argsort(uc)
+        keep, uc = keep[order], uc[order]
     out = (st.step_unit[:, keep], st.marker_unit[:, keep], st.unit_above[keep][:, keep],
            st.unit_related[keep][:, keep], None if direct else
            torch.nn.functional.one_hot(uc, idx.numel()).to(torch.float64), pos)
@@ -133,5 +138,6 @@ def _blocks(xi: torch.Tensor, sub: torch.Tensor, above: torch.Tensor, related: t
     u = torch.cat([Som + _cross(c, v), W * v - _cross(c, om)], 1)
     grad = (om * sub[:, 10:13]).sum(1) + (v * sub[:, 13:16]).sum(1)
     P = xi.transpose(1, 2) @ u
-    H = torch.where(above, P, P.transpose(1, 2))
-    return torch.where(related, H, torch.zeros((), dtype=dt)), grad
+    # H = P where a is above b, P^T where b is above a, 0 across branches (masks as 0/1)
+    lower = related & ~above
+    return torch.addcmul(P * above.to(dt), P.transpose(1, 2), lower.to(dt)), grad

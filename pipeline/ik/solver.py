@@ -86,6 +86,14 @@ def _null_participants(H: torch.Tensor, free: torch.Tensor, tol: float) -> torch
     return out
 
 
+def _damped(H: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """``H + lam diag(H)`` for ``H (B, n, n)``, ``lam (B,)`` (Marquardt's scaled damping)."""
+    Hd = H.clone()
+    dg = Hd.diagonal(dim1=1, dim2=2)
+    dg.add_(lam.unsqueeze(1) * dg.clamp_min(1e-12))
+    return Hd
+
+
 def _bounds(cm: CompiledModel, dtype):
     inf = torch.tensor(float("inf"), dtype=dtype)
     lo = torch.where(cm.coord_clamped, cm.coord_min.to(dtype), -inf)
@@ -156,7 +164,7 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
         d = (qq - T_)[:, ic]
         E = E + (twr * d * d).sum(-1)
         g = g + twr * d
-        H = H + torch.diag_embed(twr.expand_as(d))
+        H.diagonal(dim1=1, dim2=2).add_(twr)  # H is fresh: in place
         return H, g, E
 
     H, g, E = linearise(q, Y, Wn, Sc, Of, Tr, Dr)
@@ -181,13 +189,14 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
             gs = g * keep
         else:  # the common case: nothing held, no copies
             Hs, gs = H, g
-        dg = Hs.diagonal(dim1=1, dim2=2).clamp_min(1e-12)
-        Hd = Hs + lam.view(n, 1, 1) * torch.diag_embed(dg)
-        L, info = torch.linalg.cholesky_ex(Hd)
+        L, info = torch.linalg.cholesky_ex(_damped(Hs, lam))
         good = info == 0
-        L = torch.where(good.view(n, 1, 1), L, eye)
+        all_good = bool(good.all())
+        if not all_good:
+            L = torch.where(good.view(n, 1, 1), L, eye)
         step = -torch.cholesky_solve(gs.unsqueeze(-1), L).squeeze(-1)
-        step = torch.where(good.unsqueeze(-1), step, torch.zeros_like(step))
+        if not all_good:
+            step = torch.where(good.unsqueeze(-1), step, torch.zeros_like(step))
         qtr = torch.minimum(torch.maximum(qr + step, lo_), hi_)
         hit = (qtr != qr + step) & ~held
         if bool(hit.any()):
@@ -197,8 +206,7 @@ def solve_frames(cm: CompiledModel, y: torch.Tensor, w: torch.Tensor, q0: torch.
             keep2 = (~held2).to(dt)
             Hs2 = H * keep2.unsqueeze(1) * keep2.unsqueeze(2) + torch.diag_embed(held2.to(dt))
             gs2 = (g + (H @ dh.unsqueeze(-1)).squeeze(-1)) * keep2
-            Hd2 = Hs2 + lam.view(n, 1, 1) * torch.diag_embed(Hs2.diagonal(dim1=1, dim2=2).clamp_min(1e-12))
-            L2, info2 = torch.linalg.cholesky_ex(Hd2)
+            L2, info2 = torch.linalg.cholesky_ex(_damped(Hs2, lam))
             ok2 = (info2 == 0) & hit.any(-1)
             L2 = torch.where(ok2.view(n, 1, 1), L2, eye)
             s2 = -torch.cholesky_solve(gs2.unsqueeze(-1), L2).squeeze(-1) + dh
