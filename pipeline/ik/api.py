@@ -40,8 +40,10 @@ class IKOptions:
 
     dtype: "float64" (default) or "float32"; tolerances default per dtype
     (float64: xtol 1e-5 rad, ftol 1e-8, mtol 0.02 mm; float32: xtol 1e-4, ftol 1e-6,
-    mtol 0.1 mm).  A frame converges when an accepted step is below xtol, lowers the
-    cost by less than ftol (relative), or moves the markers by less than mtol (RMS).
+    mtol 0.1 mm).  A frame converges with a descent step below xtol, one that moves the
+    markers by less than mtol (RMS) or is predicted to lower the cost by less than ftol
+    (relative; such steps are taken without re-evaluating), or an accepted step that
+    lowered the cost by less than ftol.
     warm_start: also solve every frame from the previous frame's solution and
     keep the better one; frames whose two solutions differ by more than
     ``disagreement_deg`` are flagged.  rescue: frames whose fit error exceeds
