@@ -38,6 +38,7 @@ class Chain:
     slopes: tuple[float, ...]
     axes: torch.Tensor  # (n, 3) b_i in a's frame at zero angles
     D: torch.Tensor  # (3, 3)
+    first: int  # the segment below a on the path to s (its origin: a's joint centre there)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,11 +100,11 @@ def chain_structure(cm: CompiledModel, root_segment: int | None) -> ChainInit:
     chains = []
     for s in anchors:
         # nearest anchored ancestor and the steps in between
-        path, a = [], int(cm.joint_parent_seg[joint_of_child[s]])
+        first, a = s, int(cm.joint_parent_seg[joint_of_child[s]])
         ks = list(steps_of_joint.get(joint_of_child[s], []))
         while a not in anchored and a != 0:
             ks = steps_of_joint.get(joint_of_child[a], []) + ks
-            a = int(cm.joint_parent_seg[joint_of_child[a]])
+            first, a = a, int(cm.joint_parent_seg[joint_of_child[a]])
         if a == 0 or (a == root_segment and root_segment is None):
             continue
         cs, slopes, axes = [], [], []
@@ -125,7 +126,7 @@ def chain_structure(cm: CompiledModel, root_segment: int | None) -> ChainInit:
         if not cs:
             continue
         chains.append(Chain(a, s, tuple(cs), tuple(slopes), torch.stack(axes),
-                            R0[a].T @ R0[s]))
+                            R0[a].T @ R0[s], first))
     out = ChainInit(tuple(anchors), tuple(members), tuple(chains))
     object.__setattr__(cm, "_chain_init", out)
     return out
@@ -154,7 +155,9 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
     rows) -- only the rigid cluster geometry is read; ``y (B, M, 3)``, ``w (B, M)``.
     A segment whose cluster has fewer than 3 observed markers in a frame (an upper arm
     with only its elbow markers) gets its joint centre as an extra point: its position is
-    fixed in the anchor above, whose pose is known (rotations-only chains).
+    fixed in the anchor above, whose pose is known (rotations-only chains); if that is not
+    enough, the joint centre below it, fixed in the anchored segment underneath, is added
+    (an upper arm with one elbow marker between a thorax and a forearm cluster).
     """
     from .init import cluster_local
 
@@ -166,9 +169,12 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
     if root_segment is not None and root_R is not None and root_p is not None:
         rots[root_segment] = (root_R, root_p, root_ok)
     parent_of = {ch.segment: ch.anchor for ch in ci.chains}
+    # per anchor: the cluster and joint-centre points used (model-local, observed, weight)
+    points: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
     for s, mk in zip(ci.anchors, ci.anchor_markers):  # segment order: parents come first
         local = cluster_local(ps0, s, mk, inv)
         R, t, ok = kabsch(local, y[:, mk], w[:, mk])
+        points[s] = (local, y[:, mk], w[:, mk])
         a = parent_of.get(s)
         if a in rots and not bool(ok.all()):
             Ra, ta, oka = rots[a]
@@ -179,13 +185,41 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
             centre = (Ra @ o_in_a.unsqueeze(-1)).squeeze(-1) + ta  # (B, 3) joint centre in ground
             P2 = torch.cat([local, torch.zeros_like(local[:, :1])], 1)
             Y2 = torch.cat([y[:, mk], centre.unsqueeze(1)], 1)
-            w2 = torch.cat([w[:, mk], w[:, mk].amax(1, keepdim=True).clamp_min(1.0)], 1)
+            w2 = torch.cat([w[:, mk], w[:, mk].amax(1, keepdim=True).clamp_min(1.0) * oka.to(dt).unsqueeze(1)], 1)
+            points[s] = (P2, Y2, w2)
             R2, t2, ok2 = kabsch(P2, Y2, w2)
             use = ~ok & ok2 & oka
             R = torch.where(use.view(-1, 1, 1), R2, R)
             t = torch.where(use.unsqueeze(-1), t2, t)
             ok = ok | use
         rots[s] = (R, t, ok)
+    # second pass, children first: an anchor still unresolved takes the joint centre below
+    # it (origin of ``first``), placed by an anchored child, as one more point
+    for ch in reversed(ci.chains):
+        h, s = ch.anchor, ch.segment
+        if h not in points or s not in rots or bool(rots[h][2].all()):
+            continue
+        Rh, th, okh = rots[h]
+        Rs, ts, oks = rots[s]
+        need = ~okh & oks
+        if not bool(need.any()):
+            continue
+        Rh0, ph0 = ps0.frame(h)
+        Rs0, ps0_s = ps0.frame(s)
+        _, pf0 = ps0.frame(ch.first)
+        in_h = (Rh0.transpose(1, 2) @ (pf0 - ph0).unsqueeze(-1)).squeeze(-1)
+        in_s = (Rs0.transpose(1, 2) @ (pf0 - ps0_s).unsqueeze(-1)).squeeze(-1)
+        if inv is not None:
+            in_h, in_s = in_h[inv], in_s[inv]
+        centre = (Rs @ in_s.unsqueeze(-1)).squeeze(-1) + ts
+        P, Y, W = points[h]
+        P3 = torch.cat([P, in_h.unsqueeze(1)], 1)
+        Y3 = torch.cat([Y, centre.unsqueeze(1)], 1)
+        W3 = torch.cat([W, W.amax(1, keepdim=True).clamp_min(1.0) * oks.to(dt).unsqueeze(1)], 1)
+        R3, t3, ok3 = kabsch(P3, Y3, W3)
+        use = need & ok3
+        rots[h] = (torch.where(use.view(-1, 1, 1), R3, Rh), torch.where(use.unsqueeze(-1), t3, th),
+                   okh | use)
     lo, hi = cm.coord_min.to(dt), cm.coord_max.to(dt)
     for ch in ci.chains:
         if ch.anchor not in rots:

@@ -273,3 +273,38 @@ def test_arms_down_frame_with_dropouts_fits_exactly(monkeypatch):
     rescued = solve_ik(*args, **kw)
     assert float(rescued.rms[0, 10]) < 1e-6
     assert bool(rescued.init_disagreement[0, 10]) and int(rescued.init_disagreement.sum()) == 1
+
+
+def test_upper_arm_with_one_marker_starts_from_both_joint_centres():
+    """Only the lateral elbow marker on each upper arm (a common clinical set): the humerus
+    cluster cannot be fitted alone, and the shoulder centre (placed by the thorax) adds just
+    a second point.  The elbow centre placed by the forearm cluster is the third, so the
+    shoulder starts close to the truth instead of at its default (82 deg off in adduction),
+    and Gauss-Newton needs a third of the iterations (20 before this start)."""
+    from pipeline.ik.init import initial_guess
+    from pipeline.ik.structure import ik_structure
+
+    o = dataclasses.replace(BASE, noise_mm=0.0, dropout=0.0)
+    sj = make_subjects("full_body", 2, 8, options=o)
+    tr, cm = sj.motions[0], sj.compiled
+    m = cm.model
+    names = [mk.name for mk in m.markers]
+    drop = [k for k, mk in enumerate(m.markers)
+            if mk.segment.startswith("humerus") and mk.name not in ("R.Elbow", "L.Elbow")]
+    assert {names[k] for k in drop} >= {"R.Elbow.Medial", "L.Elbow.Medial"}
+    mask = tr.mask.clone()
+    mask[..., drop] = False
+    S, F, M = mask.shape
+    w = mask.to(F64)
+    y = torch.where(mask.unsqueeze(-1), tr.clean, torch.zeros((), dtype=F64))
+    q0, _ = initial_guess(cm, ik_structure(cm), y.reshape(S * F, M, 3), w.reshape(S * F, M),
+                          sj.scale, sj.offsets, subject_index=torch.arange(S).repeat_interleave(F))
+    q = tr.q.reshape(S * F, -1)
+    co = [c.name for c in m.coordinates]
+    for side in "rl":
+        for n, tol in (("shoulder_adduction", 2.0), ("shoulder_flexion", 5.0), ("elbow_flexion", 20.0)):
+            i = co.index(f"{n}_{side}")
+            assert math.degrees(float((q0[:, i] - q[:, i]).abs().max())) < tol, n
+    res = solve_ik(cm, tr.clean, mask, scale=sj.scale, offsets=sj.offsets)
+    assert bool(res.converged.all()) and float(res.rms.max()) < 1e-6
+    assert float(res.iterations.float().mean()) < 10
