@@ -132,6 +132,13 @@ def chain_structure(cm: CompiledModel, root_segment: int | None) -> ChainInit:
     return out
 
 
+def _in_frame(ps0, seg: int, p: torch.Tensor, inv) -> torch.Tensor:
+    """World point ``p`` of pose ``ps0`` in segment ``seg``'s frame, per frame: ``(B, 3)``."""
+    R0, o0 = ps0.frame(seg)
+    v = (R0.transpose(1, 2) @ (p - o0).unsqueeze(-1)).squeeze(-1)
+    return v if inv is None else v[inv]
+
+
 def _axis_fit(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Best angle of a rotation about unit ``b (3,)`` to ``M (B, 3, 3)`` (max trace)."""
     w = torch.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
@@ -178,10 +185,7 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
         a = parent_of.get(s)
         if a in rots and not bool(ok.all()):
             Ra, ta, oka = rots[a]
-            Ra0, pa0 = ps0.frame(a)
-            _, ps0_s = ps0.frame(s)
-            o_in_a = (Ra0.transpose(1, 2) @ (ps0_s - pa0).unsqueeze(-1)).squeeze(-1)
-            o_in_a = o_in_a if inv is None else o_in_a[inv]
+            o_in_a = _in_frame(ps0, a, ps0.frame(s)[1], inv)
             centre = (Ra @ o_in_a.unsqueeze(-1)).squeeze(-1) + ta  # (B, 3) joint centre in ground
             P2 = torch.cat([local, torch.zeros_like(local[:, :1])], 1)
             Y2 = torch.cat([y[:, mk], centre.unsqueeze(1)], 1)
@@ -204,13 +208,8 @@ def chain_guess(cm: CompiledModel, ci: ChainInit, root_R: torch.Tensor | None, r
         need = ~okh & oks
         if not bool(need.any()):
             continue
-        Rh0, ph0 = ps0.frame(h)
-        Rs0, ps0_s = ps0.frame(s)
-        _, pf0 = ps0.frame(ch.first)
-        in_h = (Rh0.transpose(1, 2) @ (pf0 - ph0).unsqueeze(-1)).squeeze(-1)
-        in_s = (Rs0.transpose(1, 2) @ (pf0 - ps0_s).unsqueeze(-1)).squeeze(-1)
-        if inv is not None:
-            in_h, in_s = in_h[inv], in_s[inv]
+        pf0 = ps0.frame(ch.first)[1]
+        in_h, in_s = _in_frame(ps0, h, pf0, inv), _in_frame(ps0, s, pf0, inv)
         centre = (Rs @ in_s.unsqueeze(-1)).squeeze(-1) + ts
         P, Y, W = points[h]
         P3 = torch.cat([P, in_h.unsqueeze(1)], 1)
