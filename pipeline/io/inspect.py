@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 
 from .readers import read_trial
 from .trial import Trial
@@ -38,7 +39,14 @@ def summary(trial: Trial) -> dict:
 
 
 def run(args) -> int:
-    info = summary(read_trial(args.path))
+    # the reader's warnings are part of the output below: do not log them a second time
+    rlog = logging.getLogger("pipeline.io.readers")
+    level = rlog.level
+    rlog.setLevel(logging.ERROR)
+    try:
+        info = summary(read_trial(args.path))
+    finally:
+        rlog.setLevel(level)
     if args.json:
         print(json.dumps(info, indent=1))
         return 0

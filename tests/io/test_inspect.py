@@ -49,3 +49,10 @@ def test_inspect_error_is_one_line(tmp_path, capsys):
     assert main(["inspect", str(p)]) == 1
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and str(p) in err and "empty" in err
+
+
+def test_inspect_prints_reader_warnings_once(shared_data, capsys):
+    assert main(["inspect", str(shared_data / "btk/HHStatic.trb")]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.count("millimetres assumed") == 1 and "warning:" in cap.out
+    assert "millimetres assumed" not in cap.err
