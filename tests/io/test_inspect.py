@@ -51,8 +51,9 @@ def test_inspect_error_is_one_line(tmp_path, capsys):
     assert err.count("\n") == 0 and str(p) in err and "empty" in err
 
 
-def test_inspect_prints_reader_warnings_once(shared_data, capsys):
+def test_inspect_prints_reader_warnings_once(shared_data, capsys, caplog):
+    caplog.set_level("WARNING")
     assert main(["inspect", str(shared_data / "btk/HHStatic.trb")]) == 0
-    cap = capsys.readouterr()
-    assert cap.out.count("millimetres assumed") == 1 and "warning:" in cap.out
-    assert "millimetres assumed" not in cap.err
+    out = capsys.readouterr().out
+    assert out.count("millimetres assumed") == 1 and "warning:" in out
+    assert not [r for r in caplog.records if "millimetres assumed" in r.getMessage()]
