@@ -28,8 +28,8 @@ departure from SIMM, ``docs/architecture.md``; method in ``docs/algorithms.md``
    segments that the geometry cannot separate -- never more.
 
 The offset is measured like an optional marker's, ``o = R_seg^T (y - p_seg)`` at the
-fitted pose; in IK the marker is an optional marker with ``[static]
-attached_weight``.  Everything is per subject: subjects of one batch may carry
+fitted pose; in IK the marker is an optional marker weighing ``[static] attached_weight``
+times the mean weight of its segment's model markers.  Everything is per subject: subjects of one batch may carry
 different extra markers, or the same name on different segments.
 """
 
@@ -603,6 +603,12 @@ def attach_markers(
             spelling[s][i] = a.name
             first.setdefault(i, (s, a.name))
     taken = {mk.name for mk in model.markers}
+    # an attached marker weighs like its segment's own markers (times ``weight``)
+    ws: dict[str, list[float]] = {}
+    for mk in model.markers:
+        ws.setdefault(mk.segment, []).append(mk.weight)
+    seg_w = {g: (sum(v) / len(v) if v else 1.0) for g, v in ws.items()}
+    seg_w = {sg.name: seg_w.get(sg.name, 1.0) for sg in model.segments}
     extra = []
     for (_, segment), i in sorted(keys.items(), key=lambda kv: kv[1]):
         s, name = first[i]
@@ -613,6 +619,6 @@ def attach_markers(
         taken.add(unique)
         # the model's own offset (unscaled frame): the first attaching subject's, unscaled
         off = offsets[s, i] / scale[s, seg_ix[segment]]
-        extra.append(Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight))
+        extra.append(Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight * seg_w[segment]))
     ext = dataclasses.replace(model, markers=model.markers + tuple(extra)) if extra else model
     return AttachResult(ext, M, columns, attached, offsets, tuple(tuple(x) for x in spelling), tuple(records))

@@ -105,7 +105,9 @@ register_section(
             "markers) to a segment and use them in IK (a departure from SIMM, docs/algorithms.md)",
         ),
         "attached_weight": Key(
-            "float", "IK weight of an attached marker (model markers: full_body 1-3)", check=_non_negative
+            "float",
+            "IK weight of an attached marker, relative to the mean weight of its segment's model markers",
+            check=_non_negative,
         ),
         "attach_max_distance": Key(
             "float",

@@ -137,8 +137,10 @@ def test_clusters_are_attached_to_their_segments(synth):
         rep = r.report(s)
         assert {a["name"] for a in rep["attached_markers"]} >= {"R.TH1", "L.SH3"}
         assert rep["unattached_markers"] == []
-    # the IK weight is the configured one, on the subject's own markers only
-    assert {r.model.marker(n).weight for n in ("R.TH1", "L.SH2")} == {1.0}
+    # the IK weight: [static] attached_weight x the mean weight of the segment's markers
+    assert {r.model.marker(n).weight for n in ("R.TH1", "L.SH2")} == {2.0}  # full_body legs: 2
+    r3 = process_static(batch, base, options=StaticOptions(attached_weight=0.5))
+    assert r3.model.marker("R.TH1").weight == 1.0
 
 
 def test_attached_clusters_observe_the_legs_in_ik(synth):
