@@ -17,9 +17,15 @@ larger), no sagittal angle resting on its bound, the clusters attached to their 
 
 Two sessions carry real data faults, which the QC flags and the bounds below name:
 Fukuchi's running trial has R.MT1 and R.MT5 swapped (their distances to the heel markers
-swap between the static and the run), gait2392's acromion markers are 77 mm further
-apart in the walk than in the static (shoulder girdle posture the model's fixed clavicles
-cannot follow) -- the upper body then pulls pelvis and hips (docs/algorithms.md
+swap between the static and the run; each is then 100-115 mm from the model), gait2392's
+acromion markers are 77 mm further apart in the walk than in the static and 87 mm closer
+to the ASIS (shoulder girdle posture, or markers re-placed, that the model's fixed
+clavicles cannot follow).  Measured on gait2392 (``test_gait2392_upper_body_pulls_the_hips``):
+the weighted least-squares optimum with every marker has the pelvis tilted back by ~20 deg
+and the hips extended to their -30 deg bound (unbounded, the optimum lies at -41 deg),
+and with the shoulder and arm markers left out the hips match OpenSim's own IK of the
+trial (whose setup has no arm markers and weighs the acromia 0.5 against the sacrum's
+10) -- the solver finds the minimum, the data put it there (docs/algorithms.md
 "Attached markers", measured table).
 """
 
@@ -30,9 +36,14 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from pipeline.cli import main
+from pipeline.ik import IKOptions, solve_ik
+from pipeline.ik.problem import targets_from_trial
 from pipeline.io.mot import read_motion
+from pipeline.io.readers import read_trial
+from pipeline.model.loaders import load_model
 
 SESSIONS = {
     "raj_walk": (
@@ -65,7 +76,7 @@ def run(tmp_path_factory, shared_data):
             (d / src.name).symlink_to(src)
     out = root.parent / "out"
     code = main(["run", str(root), "--out", str(out)])
-    return out, code
+    return out, code, shared_data
 
 
 def _records(out):
@@ -85,7 +96,7 @@ def _angles(out, name):
 
 
 def test_every_session_is_done_with_fit_and_ik_rms_in_the_report(run):
-    out, code = run
+    out, code, _ = run
     assert code == 0
     rec = _records(out)
     assert {k: v["status"] for k, v in rec.items()} == dict.fromkeys(SESSIONS, "done")
@@ -111,7 +122,7 @@ def test_every_session_is_done_with_fit_and_ik_rms_in_the_report(run):
 
 @pytest.mark.parametrize("name", list(SESSIONS))
 def test_lower_limb_angles_are_physiological(run, name):
-    out, _ = run
+    out, _, _ = run
     kind, _ = SESSIONS[name]
     band = WALK if kind == "walk" else RUN
     a = _angles(out, name)
@@ -135,7 +146,7 @@ def test_lower_limb_angles_are_physiological(run, name):
 
 
 def test_clusters_are_attached_and_reported(run):
-    out, _ = run
+    out, _, _ = run
     expect = {
         "fukuchi": {
             f"{s}.{p}.{q}.{r}": f"{'femur' if p == 'Thigh' else 'tibia'}_{s.lower()}"
@@ -168,8 +179,33 @@ def test_clusters_are_attached_and_reported(run):
 
 
 def test_the_data_faults_are_flagged(run):
-    out, _ = run
+    out, _, _ = run
     flags = pd.read_csv(out / "qc" / "flags.csv")
     moved = flags[flags["check"] == "marker_moved"]
     got = set(zip(moved["session"], moved["marker"]))
     assert MOVED <= got, got
+
+
+def test_gait2392_upper_body_pulls_the_hips(run):
+    """The measured reason for gait2392's hip bound above: with the shoulder and arm
+    markers left out (weight 0), the same scaled model's hip flexion follows OpenSim's IK
+    of the trial (``reference/gait2392_pipeline``: OpenSim's own scaled gait2392 and IK
+    setup) within 6 deg at its extremes and never reaches the bound; with them it does."""
+    out, _, shared = run
+    model = load_model(out / "g2392" / "g2392_scaled.toml")
+    trial = read_trial(shared / "opensim/gait2392/subject01_walk1.trc")
+    Y, mask, _, _ = targets_from_trial(model, trial)
+    w = torch.tensor([m.weight for m in model.markers], dtype=Y.dtype)
+    upper = ("clavicle", "scapula", "humerus", "radius", "ulna", "hand")
+    arms = torch.tensor([m.segment.startswith(upper) for m in model.markers])
+    names = [c.name for c in model.coordinates]
+    ref = read_motion(shared / "opensim/reference/gait2392_pipeline/OutputReference/subject01_walk1_ik.mot")
+    for side in "rl":
+        r = ref.values[:, ref.names.index(f"hip_flexion_{side}")]
+        lo, hi = float(np.nanmin(r)), float(np.nanmax(r))
+        for drop, near in ((False, False), (True, True)):
+            wt = torch.where(arms, torch.zeros_like(w), w) if drop else w
+            q = solve_ik(model, Y, mask, weights=wt, options=IKOptions()).coordinates[0]
+            hip = np.degrees(q[:, names.index(f"hip_flexion_{side}")].double().numpy())
+            ok = abs(hip.min() - lo) < 6.0 and abs(hip.max() - hi) < 6.0 and hip.min() > -29.0
+            assert ok == near, (side, drop, hip.min(), hip.max(), lo, hi)
