@@ -32,6 +32,7 @@ trial (whose setup has no arm markers and weighs the acromia 0.5 against the sac
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -95,6 +96,16 @@ def _angles(out, name):
     return {n: m.values[:, i] for i, n in enumerate(m.names)}
 
 
+def _session_row(html: str, name: str) -> dict[str, str]:
+    """``name``'s row of report.html's Sessions table, column -> cell text (as shown)."""
+    table = html[html.index("<h2>Sessions</h2>") :]
+    table = table[: table.index("</table>")]
+    head = re.findall(r"<th>(.*?)</th>", table[: table.index("</thead>")])
+    row = table[table.index(f'<a href="{name}/">') :]
+    cells = re.findall(r"<td>(.*?)</td>", "<td>" + row[: row.index("</tr>")], flags=re.S)
+    return dict(zip(head, (re.sub(r"<[^>]+>", "", c).strip() for c in cells)))
+
+
 def test_every_session_is_done_with_fit_and_ik_rms_in_the_report(run):
     out, code, _ = run
     assert code == 0
@@ -109,7 +120,11 @@ def test_every_session_is_done_with_fit_and_ik_rms_in_the_report(run):
         rep = json.loads((out / name / "static_report.json").read_text())
         assert rep["ok"] and 1000 * rep["fit_rms_m"] == pytest.approx(fit, rel=1e-6)
         assert summ["marker_rms_mm_mean"] == pytest.approx(ik, rel=1e-6)
-        assert name in html
+        # the report's Sessions table shows both, in mm
+        row = _session_row(html, name)
+        assert row["status"] == "done", row
+        assert float(row["fit_rms_mm"]) == pytest.approx(fit, rel=6e-3), row  # 3 digits shown
+        assert float(row["ik_rms_mm"]) == pytest.approx(ik, rel=6e-3), row
         # millimetres, not metres or centimetres: a static fit of a few mm, IK of 1-4 cm
         assert 1.0 < fit < 15.0, (name, fit)
         assert 5.0 < ik < IK_RMS_MM[name], (name, ik)
