@@ -82,7 +82,8 @@ class _IKProblem:
     zero-filled and weighted one chunk at a time: bounded memory); subject ``(B,)`` row ->
     subject; real ``(S, F)`` bool frames that are not padding; frames ``(S,)``.
     Per subject: weights ``(S, M)``, free ``(S, C)``, scale ``(S, Nseg, 3)`` / offsets
-    ``(S, M, 3)`` / drivers ``(S, K)`` or None.  Coordinate tasks: task_weight, task_ref
+    ``(S, M, 3)`` / drivers ``(S, K)`` or None, plain ``(S,)`` (no driver changed by a
+    fallback: solved without drivers).  Coordinate tasks: task_weight, task_ref
     ``(C,)``.  lo, hi ``(C,)`` coordinate ranges; rotational ``(C,)`` bool.
     """
 
@@ -103,6 +104,7 @@ class _IKProblem:
     scale: torch.Tensor | None
     offsets: torch.Tensor | None
     drivers: torch.Tensor | None
+    plain: torch.Tensor
     task_weight: torch.Tensor
     task_ref: torch.Tensor
     lo: torch.Tensor
@@ -120,9 +122,15 @@ class _IKProblem:
         return torch.nonzero(self.real.reshape(self.B)).flatten()
 
     def chunks(self, rows: torch.Tensor) -> Iterator[tuple[int, torch.Tensor]]:
-        """``(start, rows[start:start + chunk])`` over ``rows``."""
-        for a in range(0, rows.numel(), self.chunk):
-            yield a, rows[a : a + self.chunk]
+        """``(start, rows[start:start + n])`` over ``rows`` (ascending): at most ``chunk`` rows,
+        and never rows of two subjects, counted from each subject's first row -- so every
+        solver call is the one the subject would get alone, and its numbers do not depend on
+        its batch mates (SIMD remainders and kernel choices depend on a call's size)."""
+        subj = rows // self.F
+        cut = (torch.nonzero(subj[1:] != subj[:-1]).flatten() + 1).tolist()
+        for a, b in zip([0, *cut], [*cut, rows.numel()]):
+            for c in range(a, b, self.chunk):
+                yield c, rows[c : min(c + self.chunk, b)]
 
     def frame_batch(self, idx: torch.Tensor) -> FrameBatch:
         """Rows ``idx (n,)`` as solver input: targets zero-filled where missing, weights
@@ -138,7 +146,9 @@ class _IKProblem:
             subject=sb,
             scale=None if self.scale is None else self.scale[sb],
             offsets=None if self.offsets is None else self.offsets[sb],
-            drivers=None if self.drivers is None else self.drivers[sb],
+            # per subject: a subject without fallbacks takes the static-driver path even when a
+            # batch mate needs drivers (the two paths round differently; chunks hold one subject)
+            drivers=None if self.drivers is None or bool(self.plain[sb].all()) else self.drivers[sb],
         )
 
 
@@ -206,8 +216,14 @@ def _prepare(
     if active is not None:
         free = free & torch.as_tensor(active, dtype=torch.bool).expand(S, -1)
     drivers = cm.drivers(free) if active is not None else None
-    if drivers is not None and bool((drivers == cm.step_coord.clamp_min(0)).all()):
-        drivers = None  # no fallback changes a driver: the faster static-driver path
+    # (S,) subjects whose fallbacks change no driver: the faster static-driver path
+    plain = (
+        torch.ones(S, dtype=torch.bool)
+        if drivers is None
+        else (drivers == cm.step_coord.clamp_min(0)).all(-1).expand(S)
+    )
+    if bool(plain.all()):
+        drivers = None
     # coordinate tasks
     task_w = torch.zeros(C, dtype=dt)
     task_r = cm.coord_default.to(dt).clone()
@@ -238,6 +254,7 @@ def _prepare(
         scale=scale,
         offsets=offsets,
         drivers=drivers,
+        plain=plain,
         task_weight=task_w,
         task_ref=task_r,
         lo=cm.coord_min.to(dt),
@@ -361,7 +378,7 @@ def _warm_pass(p: _IKProblem, sol: _Solutions) -> None:
     rows = p.real_rows
     prev = torch.where(rows % p.F > 0, rows - 1, rows)
     for a, idx in p.chunks(rows):
-        qs = sol.q[prev[a : a + p.chunk]]
+        qs = sol.q[prev[a : a + idx.numel()]]
         ok = torch.isfinite(qs).all(-1)
         if bool(ok.any()):
             sel = idx[ok]
