@@ -338,6 +338,11 @@ class _Batch:
         warns = list(batch.warnings[s]) + list(scaled.warnings[s])
         t0 = time.perf_counter()
         staged: Path | None = None
+        failed_trials = [
+            (f["file"], f["message"], f["fix"])
+            for f in self.findings.get(it.name, ())
+            if f["code"] == "trial_failed"
+        ]
         try:
             staged = self.stage(it.name)
             o.staged = str(staged)
@@ -355,13 +360,18 @@ class _Batch:
                 name=it.name,
                 formats=self.run.formats,
                 reports=self.run.ik_reports,
-                failed_trials=[
-                    (f["file"], f["message"], f["fix"])
-                    for f in self.findings.get(it.name, ())
-                    if f["code"] == "trial_failed"
-                ],
+                failed_trials=failed_trials,
             )
-            stage_session_dataset(staged, scaled, results, batch, s, session=it.name, subject=o.subject)
+            stage_session_dataset(
+                staged,
+                scaled,
+                results,
+                batch,
+                s,
+                session=it.name,
+                subject=o.subject,
+                failed_trials=failed_trials,
+            )
         except Exception as e:  # noqa: BLE001 - e.g. a full disk for this session only
             o.warnings = warns
             self.fail(it, "write", e, {**timings, "write": time.perf_counter() - t0}, staged, o)

@@ -79,9 +79,19 @@ RUN_TABLES = ("sessions", "qc_flags")
 _PARTITIONING = ds.partitioning(pa.schema([("session", pa.string())]), flavor="hive")
 
 
+#: characters percent-encoded in a partition folder name: the URI escape itself, path
+#: separators, Hive's ``=`` and what Windows file systems refuse.  Letters of any script stay
+#: as they are: fully percent-encoded, a 120-byte session name (core/filenames.py) would grow
+#: to 360 bytes, beyond the 255 a folder name may have.
+_ENCODED = frozenset('%/\\=:*?"<>|#')
+
+
 def partition_name(session: str) -> str:
-    """Folder name of a session's partition: ``session=`` + the percent-encoded name."""
-    return _PREFIX + quote(session, safe="")
+    """Folder name of a session's partition: ``session=`` + the name, with ``_ENCODED`` and
+    control characters percent-encoded (pyarrow's Hive ``segment_encoding="uri"`` decodes it)."""
+    return _PREFIX + "".join(
+        quote(c, safe="") if c in _ENCODED or not c.isprintable() else c for c in session
+    )
 
 
 def session_of_partition(name: str) -> str | None:

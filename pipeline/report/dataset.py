@@ -54,7 +54,7 @@ from ..io.dataset import (
 from ..model.loaders import load_model
 from .qc import _read_csv as _read
 from .subject_files import motion_stems
-from .tables import IK_SUMMARY_COLUMNS, missing_data_from_batch, subject_rows
+from .tables import ik_summary_table, missing_data_from_batch, subject_rows
 from .tables import subject_tables as _subject_tables
 
 __all__ = [
@@ -92,6 +92,8 @@ UNITS: dict[str, dict[str, str]] = {
         "unobservable_coordinate_frames": _COUNT,
         "init_disagreements": _COUNT,
         "iterations_mean": _COUNT,
+        "status": "",
+        "error": "",
     },
     "scale_factors": {"sx": _COUNT, "sy": _COUNT, "sz": _COUNT},
     "joint_centers": {"spread": "m", "frames": _COUNT, "to_model": "m"},
@@ -103,7 +105,14 @@ UNITS: dict[str, dict[str, str]] = {
         "missing_fraction": _COUNT,
         "longest_gap_frames": _COUNT,
     },
-    "sessions": {"trials": _COUNT, "frames": _COUNT, "warnings": _COUNT, "seconds": "s", "flags": _COUNT},
+    "sessions": {
+        "trials": _COUNT,
+        "trials_failed": _COUNT,
+        "frames": _COUNT,
+        "warnings": _COUNT,
+        "seconds": "s",
+        "flags": _COUNT,
+    },
     "qc_flags": {
         "value": "see column unit",
         "dataset_median": "see column unit",
@@ -176,12 +185,21 @@ def _column(col: pd.Series) -> pa.Array:
     return pa.array([_text(v) for v in col], type=pa.string())
 
 
+#: text columns that may be all-empty in one partition (e.g. ``error`` of a session whose
+#: trials all ran, ``stem`` of one whose trials all failed): typed from this list, not from
+#: the values, so every partition of a table has one schema
+TEXT_COLUMNS: dict[str, frozenset[str]] = {
+    "trials": frozenset({"trial", "file", "stem", "status", "error"}),
+}
+
+
 def to_arrow(table: str, df: pd.DataFrame, extra_units: Mapping[str, str] | None = None) -> pa.Table:
     """``df`` as an Arrow table with a ``unit`` per field and the ``mocap`` schema metadata."""
     units = column_units(table, df, extra_units)
+    text = TEXT_COLUMNS.get(table, frozenset())
     arrays, fields = [], []
     for c in df.columns:
-        arr = _column(df[c])
+        arr = pa.array([_text(v) for v in df[c]], type=pa.string()) if c in text else _column(df[c])
         arrays.append(arr)
         fields.append(pa.field(str(c), arr.type, metadata={"unit": units[str(c)]}))
     schema = pa.schema(fields, metadata=table_metadata(table, units, __version__))
@@ -262,8 +280,19 @@ def _long_errors(
     )
 
 
-def session_dataset(scaled, ik_results, batch, s: int, *, session: str) -> dict[str, pd.DataFrame]:
-    """Every per-session table of subject ``s`` (what ``write_subject_outputs`` writes as CSV)."""
+def session_dataset(
+    scaled,
+    ik_results,
+    batch,
+    s: int,
+    *,
+    session: str,
+    failed_trials: Sequence[tuple[str, str, str | None]] = (),
+) -> dict[str, pd.DataFrame]:
+    """Every per-session table of subject ``s`` (what ``write_subject_outputs`` writes as CSV).
+
+    ``failed_trials``: ``(file, message, fix)`` of motion trials that could not be read; they
+    are rows of ``trials`` with status ``failed``, as in ``ik_summary.csv``."""
     static = _subject_tables(scaled, None, s)
     tables: dict[str, pd.DataFrame] = {
         "scale_factors": static["scale_factors"],
@@ -272,20 +301,23 @@ def session_dataset(scaled, ik_results, batch, s: int, *, session: str) -> dict[
         "missing_data": missing_data_from_batch(batch, s),
     }
     slots, trials, stems = motion_stems(batch, s, session)
-    ang, err, summ = [], [], []
+    T = len(batch.motions)
+    names: list[str | None] = [None] * T
+    files: list[str | None] = [None] * T
+    stem_of: list[str | None] = [None] * T
+    ang, err = [], []
     for t, trial, stem in zip(slots, trials, stems):
         row = subject_rows(ik_results[t], s)
         first = int(batch.motions[t].first_frames[s])
         ang.append(angles_table(row, stem, first, row.rotational))
         err.append(marker_errors_table(row, stem, first))
-        summ.append(
-            {"trial": trial, "file": Path(batch.motions[t].paths[s]).name, "stem": stem, **row.summary()}
-        )
+        names[t], files[t], stem_of[t] = trial, Path(batch.motions[t].paths[s]).name, stem
     if ang:
         tables["angles"] = pd.concat(ang, ignore_index=True)
         tables["angles"].attrs["units"] = ang[0].attrs["units"]
         tables["marker_errors"] = pd.concat(err, ignore_index=True)
-        tables["trials"] = pd.DataFrame(summ, columns=IK_SUMMARY_COLUMNS)
+    if ang or failed_trials:  # the same rows as ik_summary.csv
+        tables["trials"] = ik_summary_table(ik_results, s, names, files, stem_of, failed=failed_trials)
     return tables
 
 
@@ -312,10 +344,18 @@ def stage_tables(
 
 
 def stage_session_dataset(
-    staged: str | Path, scaled, ik_results, batch, s: int, *, session: str, subject: str | None = None
+    staged: str | Path,
+    scaled,
+    ik_results,
+    batch,
+    s: int,
+    *,
+    session: str,
+    subject: str | None = None,
+    failed_trials: Sequence[tuple[str, str, str | None]] = (),
 ) -> list[Path]:
     """:func:`session_dataset` of subject ``s`` staged for :func:`commit_session_dataset`."""
-    tables = session_dataset(scaled, ik_results, batch, s, session=session)
+    tables = session_dataset(scaled, ik_results, batch, s, session=session, failed_trials=failed_trials)
     return stage_tables(staged, tables, subject=subject if subject is not None else session)
 
 

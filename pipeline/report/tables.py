@@ -67,6 +67,17 @@ IK_SUMMARY_COLUMNS = [
 ]
 
 
+#: the per-trial frame counts of IK_SUMMARY_COLUMNS
+_FRAME_COUNTS = (
+    "frames",
+    "converged",
+    "max_iterations",
+    "too_few_markers",
+    "unobservable_coordinate_frames",
+    "init_disagreements",
+)
+
+
 def longest_gaps(mask: np.ndarray) -> np.ndarray:
     """Longest run of missing frames per column: ``mask (F, K)`` bool valid -> ``(K,)`` int.
 
@@ -212,7 +223,17 @@ def ik_summary_table(
         )
     for file, message, fix in failed:
         error = message if not fix else f"{message} -- fix: {fix}"
-        rows.append({"trial": Path(file).stem, "file": file, "frames": 0, "status": "failed", "error": error})
+        rows.append(
+            {
+                "trial": Path(file).stem,
+                "file": file,
+                "stem": None,  # no outputs; None keeps the column text in a failed-only table
+                # no frame was solved: every count is 0 (the RMS and iteration means stay NaN)
+                **dict.fromkeys(_FRAME_COUNTS, 0),
+                "status": "failed",
+                "error": error,
+            }
+        )
     df = pd.DataFrame(rows, columns=IK_SUMMARY_COLUMNS)
     if failed:  # in file order, as the trials were found
         df = df.sort_values("file", kind="stable").reset_index(drop=True)

@@ -128,14 +128,15 @@ ARCHIVE_PLANS = (
 )
 #: the committed data_samples/ archive (``make samples``): the four layouts, then a session
 #: with a misplaced marker (R.Thigh 40 mm anterior: a QC flag) and a broken session (its
-#: second walk, a C3D, cut inside its header: fails at load, with the fix)
+#: static, a C3D, cut inside its header: fails at load, with the fix; a broken *motion* trial
+#: would only fail that trial, issue 14 item 7)
 SAMPLE_PLANS = (
     *ARCHIVE_PLANS,
     ArchivePlan(SessionLayout("model", "trc", "trc"), misplace=(("R.Thigh", (0.04, 0.0, 0.0)),)),
     ArchivePlan(
         SessionLayout("short", "c3d", "c3d", personal=True),
         remove="no_medial_knee+no_medial_ankle",
-        cut=("walk02", 300),
+        cut=("static", 300),
     ),
 )
 #: plan sets by name (``python -m pipeline.synth --plan NAME``)

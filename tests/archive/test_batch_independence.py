@@ -21,11 +21,14 @@ IMPORT = (
 
 
 def _session_bytes(out):
+    """Every file of the session folders and of their dataset partitions (the run-level
+    tables, ``dataset/*.parquet``, hold timings and are left out like ``qc/``)."""
     return {
         str(p.relative_to(out)): p.read_bytes()
         for d in sorted(out.iterdir())
         if d.is_dir() and d.name not in ("qc",) and not d.name.startswith(".")
-        for p in sorted(d.iterdir())
+        for p in sorted(d.rglob("*"))
+        if p.is_file() and not (d.name == "dataset" and p.parent == d)
     }
 
 

@@ -21,7 +21,7 @@ from pipeline.core.errors import SessionError
 from pipeline.io.dataset import DATASET, partition_dir
 from pipeline.io.mot import read_motion
 
-DONE = ["S01", "S02", "S03", "S04", "S05", "S07"]  # big_run: S06 and nostatic failed
+DONE = ["S01", "S02", "S03", "S04", "S05", "S06", "S07"]  # big_run: nostatic failed; S06 lost its trial
 STATIC_TABLES = ("scale_factors", "joint_centers", "markers", "missing_data")
 
 
@@ -57,10 +57,14 @@ def test_round_trip_equals_the_csvs(big_run):
             )
         summ = pd.read_csv(out / name / "ik_summary.csv")
         _same(one.trials.drop(columns=["session", "subject"]), summ, rtol=1e-6, what=f"{name} trials")
+        ok = summ[summ["status"] == "done"]  # S06's only trial failed: a row, no angles
         ang, err = one.angles, one.marker_errors
-        assert list(ang["trial"].unique()) == list(summ["stem"]) == list(err["trial"].unique())
+        if not len(ok):
+            assert ang.empty and err.empty
+            continue
+        assert list(ang["trial"].unique()) == list(ok["stem"]) == list(err["trial"].unique())
         rates = pd.read_csv(out / name / "missing_data.csv").groupby("trial")["rate"].first()
-        for trial, stem in zip(summ["trial"], summ["stem"]):
+        for trial, stem in zip(ok["trial"], ok["stem"]):
             a = ang[ang["trial"] == stem].reset_index(drop=True)
             frames = pd.read_csv(out / name / f"{stem}_ik_frames.csv")
             coords = list(frames.columns[1 : list(frames.columns).index("marker_rms_mm")])
@@ -92,13 +96,13 @@ def test_round_trip_equals_the_csvs(big_run):
             np.testing.assert_allclose(back.to_numpy(float), wide.to_numpy(float), atol=1.2e-4)  # %.4f mm
             assert not e["rejected"].any()
     for t in ("angles", *STATIC_TABLES):  # failed sessions have no partition
-        assert (
-            not (out / DATASET / t / "session=S06").exists()
-            and not (out / DATASET / t / "session=nostatic").exists()
-        )
+        assert not (out / DATASET / t / "session=nostatic").exists()
+    # a session whose only motion trial failed: static tables and its failed trial, no angles
+    assert not (out / DATASET / "angles" / "session=S06").exists()
+    assert list(run.where(sessions="S06").trials["status"]) == ["failed"]
     # other tools read the per-session tables as plain Hive-partitioned Parquet
     hive = ds.dataset(out / DATASET / "angles", format="parquet", partitioning="hive").to_table()
-    assert hive.num_rows == len(run.angles) and set(hive.column("session").to_pylist()) == set(DONE)
+    assert hive.num_rows == len(run.angles) and set(hive.column("session").to_pylist()) == set(DONE) - {"S06"}
     _same(run.qc_flags, pd.read_csv(out / "qc" / "flags.csv"), what="flags")
     _same(run.sessions, pd.read_csv(out / "qc" / "sessions.csv"), what="sessions")
     _same(run.qc_marker_offsets, pd.read_csv(out / "qc" / "marker_offsets.csv"), what="offsets")

@@ -74,7 +74,7 @@ def test_nothing_is_written_outside_the_output_folder(hostile):
 def test_names_are_distinct_bounded_and_safe(hostile):
     _, _, out, _, _ = hostile
     names = sorted(p.name for p in out.iterdir() if p.is_dir() and not p.name.startswith("."))
-    sessions = [n for n in names if n != "qc"]
+    sessions = [n for n in names if n not in ("qc", "dataset")]
     # NFC and NFD spellings are one name: they collide, so both get the root prefix (then _2)
     assert len(sessions) == 7 and {"rf", "force", f"archive__{NFC}", f"archive__{NFC}_2"} <= set(sessions)
     assert len({n.casefold() for n in sessions}) == 7

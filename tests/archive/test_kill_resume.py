@@ -34,6 +34,11 @@ def outputs(out: Path) -> dict[str, bytes]:
     # the durations of the sessions table are the only timed column of the QC
     s = pd.read_csv(out / "qc" / "sessions.csv").drop(columns=["seconds"])
     files["qc/sessions.csv"] = s.to_csv(index=False).encode()
+    ds = out / "dataset" / "sessions.parquet"  # the dataset's copy of that table
+    if ds.is_file():
+        files[str(ds.relative_to(out))] = (
+            pd.read_parquet(ds).drop(columns=["seconds"]).to_csv(index=False).encode()
+        )
     return files
 
 

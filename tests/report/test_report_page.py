@@ -47,7 +47,7 @@ def test_page_has_pictures_sections_and_links(demo_run):
     assert re.search(r'<details id="session-S05" class="flagged" open>', page)
     assert re.search(r'<details id="session-S01" class="">', page)  # collapsed
     s06 = page[page.index('id="session-S06"') :].split("</details>", 1)[0]
-    assert "truncated C3D" in s06 and "re-export the trial" in s06 and "S06_walk02.c3d" in s06
+    assert "truncated C3D" in s06 and "re-export the trial" in s06 and "S06_static.c3d" in s06
     # every QC flag links to its session's section
     flags = pd.read_csv(demo_run / "qc" / "flags.csv")
     assert sorted(zip(flags["check"], flags["session"])) == [

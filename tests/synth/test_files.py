@@ -155,15 +155,15 @@ def test_committed_samples_load_and_are_small():
     for s in sessions:
         truth, arrays = read_truth(s)
         assert truth["seed"] == 20261213 and len(arrays) == 3
-    # the planted faults: S05 wears R.Thigh 40 mm anterior, S06's second walk is cut short
+    # the planted faults: S05 wears R.Thigh 40 mm anterior, S06's static is cut short
     assert read_truth(SAMPLES / "S05")[0]["faults"] == {
         "misplaced": [{"marker": "R.Thigh", "delta": [0.04, 0.0, 0.0], "frame": "segment"}]
     }
-    assert read_truth(SAMPLES / "S06")[0]["faults"] == {"cut": {"trial": "walk02", "bytes_kept": 300}}
+    assert read_truth(SAMPLES / "S06")[0]["faults"] == {"cut": {"trial": "static", "bytes_kept": 300}}
     assert all("faults" not in read_truth(s)[0] for s in sessions[:4])
-    assert (SAMPLES / "S06" / "S06_walk02.c3d").stat().st_size == 300
+    assert (SAMPLES / "S06" / "S06_static.c3d").stat().st_size == 300
     with pytest.raises(pipeline.UnreadableTrialError, match="truncated C3D"):
-        read_trial(SAMPLES / "S06" / "S06_walk02.c3d")
+        read_trial(SAMPLES / "S06" / "S06_static.c3d")
 
 
 def test_misplaced_marker_moves_by_delta_in_its_segment_frame(tmp_path):
