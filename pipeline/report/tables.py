@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -61,7 +62,20 @@ IK_SUMMARY_COLUMNS = [
     "marker_rms_mm_mean",
     "marker_rms_mm_max",
     "iterations_mean",
+    "status",
+    "error",
 ]
+
+
+#: the per-trial frame counts of IK_SUMMARY_COLUMNS
+_FRAME_COUNTS = (
+    "frames",
+    "converged",
+    "max_iterations",
+    "too_few_markers",
+    "unobservable_coordinate_frames",
+    "init_disagreements",
+)
 
 
 def longest_gaps(mask: np.ndarray) -> np.ndarray:
@@ -106,8 +120,8 @@ def missing_table(
         "trial": trial,
         "kind": kind,
         "file": file,
-        "marker": [labels[k] for k in np.flatnonzero(keep)],
-        "name": [names[k] for k in np.flatnonzero(keep)],
+        "marker": [labels[k] for k in np.flatnonzero(keep).tolist()],
+        "name": [names[k] for k in np.flatnonzero(keep).tolist()],
         "is_keyword": np.asarray(is_keyword, dtype=bool)[keep],
         "in_file": in_file[keep],
         "frames": F,
@@ -170,7 +184,7 @@ def missing_data_from_trial(trial, kind: str = "motion") -> pd.DataFrame:
 def subject_rows(result, s: int):
     """Row ``s`` of an :class:`~pipeline.ik.IKResult` as a one-subject IKResult (views, no copy)."""
     S = len(result.subject_names)
-    changes = {}
+    changes: dict[str, Any] = {}
     for f in dataclasses.fields(result):
         v = getattr(result, f.name)
         if isinstance(v, torch.Tensor) and v.ndim >= 1 and v.shape[0] == S:
@@ -182,11 +196,14 @@ def subject_rows(result, s: int):
 def ik_summary_table(
     ik_results: Sequence,
     s: int,
-    trials: Sequence[str],
+    trials: Sequence[str | None],
     files: Sequence[str | None] | None = None,
-    stems: Sequence[str] | None = None,
+    stems: Sequence[str | None] | None = None,
+    failed: Sequence[tuple[str, str, str | None]] = (),
 ) -> pd.DataFrame:
-    """One row per motion trial of subject ``s``: ``IKResult.summary()`` of that row.
+    """One row per motion trial of subject ``s``: ``IKResult.summary()`` of that row,
+    ``status`` ``done``; plus one row per unreadable trial ``failed (file, message, fix)``
+    (``status`` ``failed``, 0 frames, the reason in ``error``).
 
     ``trials[t]`` names slot t (None where the subject has no t-th trial: skipped).
     """
@@ -201,9 +218,25 @@ def ik_summary_table(
                 "file": None if files is None else files[t],
                 "stem": None if stems is None else stems[t],
                 **summ,
+                "status": "done",
+            }
+        )
+    for file, message, fix in failed:
+        error = message if not fix else f"{message} -- fix: {fix}"
+        rows.append(
+            {
+                "trial": Path(file).stem,
+                "file": file,
+                "stem": None,  # no outputs; None keeps the column text in a failed-only table
+                # no frame was solved: every count is 0 (the RMS and iteration means stay NaN)
+                **dict.fromkeys(_FRAME_COUNTS, 0),
+                "status": "failed",
+                "error": error,
             }
         )
     df = pd.DataFrame(rows, columns=IK_SUMMARY_COLUMNS)
+    if failed:  # in file order, as the trials were found
+        df = df.sort_values("file", kind="stable").reset_index(drop=True)
     return df
 
 

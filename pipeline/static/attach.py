@@ -131,7 +131,7 @@ class Attachment:
         def num(v: float, nd: int = 4):
             return None if not math.isfinite(v) else round(float(v), nd)
 
-        out = {"name": self.name, "segment": self.segment, "how": self.how}
+        out: dict[str, object] = {"name": self.name, "segment": self.segment, "how": self.how}
         out.update(
             distance_m=num(self.distance),
             confidence=num(self.confidence, 3),
@@ -582,7 +582,7 @@ def attach_markers(
     keys: dict[tuple[int, str], int] = {}
     for recs in records:
         for a in recs:
-            if a.attached:
+            if a.attached and a.segment is not None:
                 keys.setdefault((a.column, a.segment), len(keys))
     A, M = len(keys), len(model.markers)
     dt = mean.dtype
@@ -593,7 +593,7 @@ def attach_markers(
     first: dict[int, tuple[int, str]] = {}
     for s, recs in enumerate(records):
         for a in recs:
-            if not a.attached:
+            if not a.attached or a.segment is None:
                 continue
             i = keys[(a.column, a.segment)]
             g = seg_ix[a.segment]
@@ -619,6 +619,8 @@ def attach_markers(
         taken.add(unique)
         # the model's own offset (unscaled frame): the first attaching subject's, unscaled
         off = offsets[s, i] / scale[s, seg_ix[segment]]
-        extra.append(Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight * seg_w[segment]))
+        extra.append(
+            Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight * seg_w[segment])
+        )
     ext = dataclasses.replace(model, markers=model.markers + tuple(extra)) if extra else model
     return AttachResult(ext, M, columns, attached, offsets, tuple(tuple(x) for x in spelling), tuple(records))

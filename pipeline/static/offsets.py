@@ -78,6 +78,7 @@ def compute_offsets(
     measured like an optional marker's."""
     dt = q.dtype
     res = fk(cm, q, scale, active=free)
+    assert res.rotations is not None and res.positions is not None  # segments=True (default)
     seg = cm.marker_seg
     R = res.rotations[:, seg]  # (S, M, 3, 3)
     p = res.positions[:, seg]  # (S, M, 3)
