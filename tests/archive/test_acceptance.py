@@ -101,9 +101,11 @@ def _session_row(html: str, name: str) -> dict[str, str]:
     table = html[html.index("<h2>Sessions</h2>") :]
     table = table[: table.index("</table>")]
     head = re.findall(r"<th>(.*?)</th>", table[: table.index("</thead>")])
-    row = table[table.index(f'<a href="{name}/">') :]
-    cells = re.findall(r"<td>(.*?)</td>", "<td>" + row[: row.index("</tr>")], flags=re.S)
-    return dict(zip(head, (re.sub(r"<[^>]+>", "", c).strip() for c in cells)))
+    for row in re.findall(r"<tr>(.*?)</tr>", table[table.index("<tbody>") :], flags=re.S):
+        cells = [re.sub(r"<[^>]+>", "", c).strip() for c in re.findall(r"<td>(.*?)</td>", row, flags=re.S)]
+        if cells and cells[0] == name:
+            return dict(zip(head, cells))
+    raise AssertionError(f"{name} not in report.html's Sessions table")
 
 
 def test_every_session_is_done_with_fit_and_ik_rms_in_the_report(run):
