@@ -97,7 +97,12 @@ UNITS: dict[str, dict[str, str]] = {
     },
     "scale_factors": {"sx": _COUNT, "sy": _COUNT, "sz": _COUNT},
     "joint_centers": {"spread": "m", "frames": _COUNT, "to_model": "m"},
-    "markers": {"static_residual": "m"},
+    "markers": {
+        "static_residual": "m",
+        "attach_distance": "m",
+        "attach_rigidity": "m",
+        "attach_confidence": _COUNT,
+    },
     "missing_data": {
         "frames": _COUNT,
         "rate": "Hz",
@@ -190,6 +195,7 @@ def _column(col: pd.Series) -> pa.Array:
 #: the values, so every partition of a table has one schema
 TEXT_COLUMNS: dict[str, frozenset[str]] = {
     "trials": frozenset({"trial", "file", "stem", "status", "error"}),
+    "markers": frozenset({"attach_how"}),
 }
 
 

@@ -395,7 +395,7 @@ class ScaledSubjects:
                 "fitted_y": fitted[:, 1],
                 "fitted_z": fitted[:, 2],
                 "attached": [a is not None for a in rec],
-                "attach_how": [a.how if a is not None else "" for a in rec],
+                "attach_how": [a.how if a is not None else None for a in rec],
                 "attach_distance": [a.distance if a is not None else np.nan for a in rec],
                 "attach_confidence": [a.confidence if a is not None else np.nan for a in rec],
                 "attach_rigidity": [a.rigidity if a is not None else np.nan for a in rec],
