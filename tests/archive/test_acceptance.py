@@ -33,13 +33,14 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from pipeline.cli import main
 from pipeline.ik import IKOptions, solve_ik
 from pipeline.ik.problem import targets_from_trial
 from pipeline.io.mot import read_motion
@@ -76,7 +77,12 @@ def run(tmp_path_factory, shared_data):
             assert src.is_file(), src
             (d / src.name).symlink_to(src)
     out = root.parent / "out"
-    code = main(["run", str(root), "--out", str(out)])
+    # as a user runs it, in its own process (a 1.3 GB run must not inflate this one's peak
+    # memory, which later tests' children inherit: tests/io/test_fuzz_child.py)
+    cmd = [sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main(sys.argv[1:]))"]
+    proc = subprocess.run([*cmd, "run", str(root), "--out", str(out)], capture_output=True, text=True)
+    print(proc.stdout[-2000:], proc.stderr[-4000:])
+    code = proc.returncode
     return out, code, shared_data
 
 
