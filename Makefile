@@ -9,7 +9,7 @@ BSTAMP  := $(VENV)/.installed-bench
 export MALLOC_MMAP_MAX_ := 0
 export MALLOC_TRIM_THRESHOLD_ := 100000000000
 
-.PHONY: demo test bench samples clean
+.PHONY: demo test bench bench-quick samples clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -35,6 +35,10 @@ test: $(TSTAMP)
 
 bench: $(BSTAMP)
 	$(BIN)/python -m benchmarks
+
+# same JSON lines and final ratio line, fewer frames and repeats (<= 4 min)
+bench-quick: $(BSTAMP)
+	$(BIN)/python -m benchmarks --quick
 
 samples: $(STAMP)
 	$(BIN)/python -m pipeline.synth --archive data_samples --seed 20261213

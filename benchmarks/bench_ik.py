@@ -53,21 +53,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import find_shared
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _find_shared() -> Path:
-    """``$MOCAP_SHARED``, else the first ``shared/`` with a ``data/`` folder next to the
-    repository or one of its parents (as tests/conftest.py)."""
-    if os.environ.get("MOCAP_SHARED"):
-        return Path(os.environ["MOCAP_SHARED"]).resolve()
-    for base in ROOT.parents:
-        if (base / "shared" / "data").is_dir():
-            return (base / "shared").resolve()
-    return (ROOT.parent / "shared").resolve()
-
-
-SHARED = _find_shared() / "data"
+SHARED = find_shared() / "data"
 OS = SHARED / "opensim"
 MODEL_2392 = OS / "reference/gait2392_pipeline/OutputReference/subject01_simbody.osim"
 SETUP_2392 = OS / "gait2392/subject01_Setup_IK.xml"

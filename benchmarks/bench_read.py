@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import struct
 import sys
 import tempfile
@@ -29,8 +28,10 @@ from pipeline.io.c3d import check_c3d_structure
 from pipeline.io.trc import write_trc
 from pipeline.io.trial import Trial
 
+from . import find_shared
+
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("MOCAP_SHARED", ROOT.parent / "shared")) / "data"
+SHARED = find_shared() / "data"
 
 
 def best_time(fn, budget: float) -> float:
