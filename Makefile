@@ -9,7 +9,7 @@ BSTAMP  := $(VENV)/.installed-bench
 export MALLOC_MMAP_MAX_ := 0
 export MALLOC_TRIM_THRESHOLD_ := 100000000000
 
-.PHONY: demo test bench bench-quick samples clean
+.PHONY: demo test lint bench bench-quick samples clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -27,10 +27,18 @@ $(BSTAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install -q -e '.[test,bench]'
 	touch $@ $(TSTAMP) $(STAMP)
 
+# exit status 1 = a session failed: S06 of the sample archive fails on purpose (data_samples/README.md)
 demo: $(STAMP)
-	$(BIN)/mocap run data_samples --out out
+	@$(BIN)/mocap run data_samples --out out; rc=$$?; if [ $$rc -gt 1 ]; then exit $$rc; fi; \
+	echo "demo: open out/report.html -- S05's QC flag and S06's failure are planted (data_samples/README.md)"
 
-test: $(TSTAMP)
+# lint + format check + types (configured in pyproject.toml), then the whole suite
+lint: $(TSTAMP)
+	$(BIN)/ruff check pipeline tests benchmarks
+	$(BIN)/ruff format --check pipeline tests benchmarks
+	$(BIN)/mypy pipeline
+
+test: lint
 	$(BIN)/python -m pytest -q tests
 
 bench: $(BSTAMP)
@@ -41,7 +49,7 @@ bench-quick: $(BSTAMP)
 	$(BIN)/python -m benchmarks --quick
 
 samples: $(STAMP)
-	$(BIN)/python -m pipeline.synth --archive data_samples --seed 20261213
+	$(BIN)/python -m pipeline.synth --archive data_samples --seed 20261213 --plan samples
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -33,12 +33,13 @@ import torch
 from ..core.atomic import atomic_write_text, staging_folder
 from ..core.config import Config, config_from_dict, load_config
 from ..core.errors import PipelineError, SolverError
-from ..ik.api import IKOptions
+from ..ik.options import IKOptions
 from ..ik.session import solve_motions
 from ..ik.status import Status, is_solved
 from ..io.batch import build_batch
 from ..io.session import load_session
 from ..model.loaders import load_model
+from ..report.dataset import stage_session_dataset
 from ..report.subject_files import write_static_outputs, write_subject_outputs
 from ..static.api import process_static
 from ..static.options import StaticOptions
@@ -128,12 +129,6 @@ def error_text(name: str, folder: Path, err: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ik_options(run: RunOptions) -> IKOptions:
-    """The :class:`~pipeline.ik.IKOptions` the ``[run]`` settings ask for (kept out of
-    :mod:`.options` so that declaring the config sections does not import the solver)."""
-    return IKOptions(dtype=run.ik_dtype, warm_start=run.warm_start, max_iterations=run.ik_max_iterations)
-
-
 @lru_cache(maxsize=4)
 def _model(spec: str):
     return load_model(spec)
@@ -149,6 +144,7 @@ class _Batch:
         self.cfg = ctx.config()
         self.run = RunOptions.from_config(self.cfg)
         self.static_options = dataclasses.replace(StaticOptions.from_config(self.cfg), on_error="exclude")
+        self.ik_options = IKOptions.from_config(self.cfg)
         self.items = list(items)
         self.progress = progress
         self.outcomes: dict[str, Outcome] = {}
@@ -190,6 +186,7 @@ class _Batch:
                 self.fail(it, "discover", it.found.error)
                 continue
             t0 = time.perf_counter()
+            assert it.found.session is not None  # no error: assembled
             try:
                 ls = load_session(it.found.session, self.cfg)
             except Exception as e:  # noqa: BLE001 - one bad session never stops the run
@@ -221,7 +218,7 @@ class _Batch:
                     self.progress(d - last.get(t, 0))
                     last[t] = d
 
-            results = solve_motions(scaled, batch, options=ik_options(self.run), progress=on_frames)
+            results = solve_motions(scaled, batch, options=self.ik_options, progress=on_frames)
             t2 = time.perf_counter()
         except Exception as e:  # noqa: BLE001 - isolate the bad session
             if len(group) > 1:
@@ -248,6 +245,7 @@ class _Batch:
             self.write(it, batch, scaled, results, s, frames[s], timings)
 
     def write(self, it: WorkItem, batch, scaled, results, s: int, frames: int, timings: dict) -> None:
+        assert it.found.session is not None  # only assembled sessions get this far
         staged = self.stage(it.name)
         o = Outcome(
             it.name,
@@ -276,6 +274,7 @@ class _Batch:
                 formats=self.run.formats,
                 reports=self.run.ik_reports,
             )
+            stage_session_dataset(staged, scaled, results, batch, s, session=it.name, subject=o.subject)
         except Exception as e:  # noqa: BLE001 - e.g. a full disk for this session only
             o.warnings = warns
             self.fail(it, "write", e, {**timings, "write": time.perf_counter() - t0}, staged, o)

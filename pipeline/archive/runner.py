@@ -36,6 +36,7 @@ from ..core.config import Config
 from ..core.errors import SessionError
 from ..io.manifest import Manifest, config_hash, file_entry, fingerprint
 from ..model.loaders import builtin_model_path
+from ..report.dataset import commit_session_dataset
 from ..report.html import qc_folder
 from .discover import FoundSession, discover_archive
 from .options import SPEED_KEYS, RunOptions
@@ -138,7 +139,8 @@ def plan_archive(
     retry_failed: bool = False,
 ) -> tuple[list[WorkItem], list[WorkItem]]:
     """``(to_process, skipped)`` work items, both in discovery order."""
-    todo, skip = [], []
+    todo: list[WorkItem] = []
+    skip: list[WorkItem] = []
     for f in found:
         inputs = tuple(file_entry(p, content=options.fingerprint == "sha256") for p in f.input_files())
         fp = fingerprint(list(inputs), cfg_hash, model_hash, __version__)
@@ -395,6 +397,7 @@ class _Commit:
     def __call__(self, item: WorkItem, o: Outcome) -> None:
         if o.staged is not None:
             self.manifest.append(_record(item, o, self.run_id, status="started"))
+            commit_session_dataset(o.staged, self.out, item.name)  # its DIR/dataset/ partitions
             commit_folder(o.staged, self.out / item.name)
             o.outputs = sorted(p.name for p in (self.out / item.name).iterdir() if p.is_file())
         self.manifest.append(_record(item, o, self.run_id))
@@ -411,6 +414,7 @@ class _Commit:
                 len(o.warnings),
             )
         else:
+            assert o.error is not None  # a failed outcome carries its error
             _LOG.info("%s: FAILED at %s: %s", item.name, o.error["stage"], o.error["message"])
         if self.progress is not None:
             self.progress.session_finished(o.status != "done")

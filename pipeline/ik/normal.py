@@ -110,6 +110,7 @@ def normal_equations(
     torch.addcmul(wx0 * r1, wx1, r0, value=-1, out=feat[12])
     torch.mul(w.unsqueeze(0), r, out=feat[13:16])
     # screws of every step (6, B, K): omega = f' w (rotations), v = f' (o x w) or f' s w
+    assert ps.wc is not None and ps.oc is not None and ps.dv is not None and ps.sk is not None  # twists=True
     wv = ps.wc  # (3, B, K)
     o = ps.oc - z
     K = wv.shape[-1]
