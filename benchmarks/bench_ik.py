@@ -29,7 +29,8 @@ machine is loaded.  The final line holds the ratios of this run::
 
     {"ratios_per_core": {case: ours float32 at 1 thread fps / opensim fps},
      "ratios_vs_biorbd_per_core": {case: ... / biorbd fps}, "ratios_per_core_float64": ...,
-     "ratios_2cores": ..., "ratios_per_core_cpu": ..., "rms_mm_minus_opensim": ...}
+     "ratios_2cores": ..., "ratios_per_core_cpu": ..., "rms_mm_minus_opensim": ...,
+     "iterations": {case:dtype: mean LM iterations per frame}, "rms_after_mm": ...}
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import ctypes
 import dataclasses
 import io
 import json
+import logging
 import math
 import os
 import resource
@@ -299,14 +301,23 @@ def convergence(case: Case, dtype: str) -> dict:
     r = solve_ik(case.model, case.Y, case.mask, options=IKOptions(dtype=dtype), **kw)
     s = r.summary()
     after = {}
-    for k in PROFILE_ITERATIONS:
-        rk = solve_ik(
-            case.model,
-            case.Y,
-            case.mask,
-            options=IKOptions(dtype=dtype, max_iterations=k, rescue=False),
-            **kw,
-        )
+    ik_log = logging.getLogger("pipeline.ik.api")
+    level = ik_log.level
+    ik_log.setLevel(logging.ERROR)  # "N frame(s) stopped at max_iterations=k" is the point here
+    try:
+        runs = [
+            solve_ik(
+                case.model,
+                case.Y,
+                case.mask,
+                options=IKOptions(dtype=dtype, max_iterations=k, rescue=False),
+                **kw,
+            )
+            for k in PROFILE_ITERATIONS
+        ]
+    finally:
+        ik_log.setLevel(level)
+    for k, rk in zip(PROFILE_ITERATIONS, runs):
         q = rk.coordinates[0].double()
         after[str(k)] = round(rms_mm(case.model, q, case.Y, case.mask, case.w), 3)
     q = r.coordinates[0].double()
@@ -642,6 +653,7 @@ def ratios(records) -> dict:
         "ratios_per_core_cpu": {},
         "rms_mm_minus_opensim": {},
         "iterations": {},
+        "rms_after_mm": {},
     }
     cases = dict.fromkeys(r["case"] for r in records if "case" in r and not r["case"].startswith("scaling"))
     for case in cases:
@@ -662,6 +674,7 @@ def ratios(records) -> dict:
                 )
             if ours1:
                 out["iterations"][f"{case}:{dt}"] = round(ours1["iterations"], 2)
+                out["rms_after_mm"][f"{case}:{dt}"] = ours1["rms_after_mm"]
     return out
 
 
