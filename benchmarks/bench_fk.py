@@ -123,7 +123,9 @@ def main(argv=None) -> int:
                 recs.append(opensim(name, osim, jac, budget))
                 for B in (1, 1000, 100_000):
                     for threads in (1, 2):
-                        if B == 100_000 and name == "full_body" and jac and a.quick:
+                        # the explicit Jacobian at 1e5 poses: ~12 s a call on gait2392 (left out
+                        # by --quick), 26 GB on full_body (never; the IK solver never forms it)
+                        if B == 100_000 and jac and (a.quick or name == "full_body"):
                             continue
                         recs.append(ours(name, model, B, jac, threads, budget))
     ratios = {}
