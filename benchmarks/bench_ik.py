@@ -222,7 +222,9 @@ def _best(timers):
 
 def _peer_lines(case: Case, tool: str, frames: int, wall: float, cpu: float, rms: float, **extra):
     """The single-process line and the 2-core line (two independent processes)."""
-    base = {"case": case.name, "tool": tool, "frames": frames, "marker_rms_mm": rms, **extra}
+    # iterations: neither peer reports them (the key is kept so every line has the same fields)
+    base = {"case": case.name, "tool": tool, "frames": frames, "marker_rms_mm": rms, "iterations": None}
+    base.update(extra)
     one = emit({**base, "threads": 1, "seconds": wall, "fps": frames / wall, "cpu_fps": frames / cpu})
     two = emit(
         {
