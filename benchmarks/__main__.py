@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ORDER = ("bench_read", "bench_fk", "bench_static", "bench_archive", "bench_ik")
 #: extra arguments per benchmark for ``--quick`` (same JSON lines, fewer frames and repeats)
 QUICK_ARGS = {
+    "bench_read": ["--repeat-seconds", "0.05"],
     "bench_fk": ["--quick"],
     "bench_static": ["--subjects", "200", "--distinct", "20", "--repeat", "1"],
     "bench_archive": ["--subjects", "4", "--configs", "batch16"],

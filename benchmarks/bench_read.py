@@ -96,9 +96,16 @@ def bench(path: Path, budget: float) -> dict:
     if trial.format == "c3d":
         import ezc3d
 
-        ez = best_time(lambda: ezc3d.c3d(str(path)), budget)
         guard = best_time(lambda: check_c3d_structure(path), budget / 3)
-        row.update(ezc3d_s=round(ez, 6), guard_s=round(guard, 6), ours_over_ezc3d=round(ours / ez, 3))
+        row.update(guard_s=round(guard, 6))
+        try:
+            ez = best_time(lambda: ezc3d.c3d(str(path)), budget)
+        except (RuntimeError, ValueError, IndexError, OSError) as e:  # ezc3d cannot read some
+            # wild files ("MIPS processor type not supported yet", "OFFSET parameter is not an
+            # INT"): ours reads them; the peer's failure is recorded
+            row.update(ezc3d_error=str(e))
+        else:
+            row.update(ezc3d_s=round(ez, 6), ours_over_ezc3d=round(ours / ez, 3))
     return row
 
 
