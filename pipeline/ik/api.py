@@ -322,7 +322,16 @@ def _solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor) -> LMOutput:
 
 def _cold_start(p: _IKProblem, fb: FrameBatch) -> torch.Tensor:
     """Closed-form start (root Kabsch + chains); the zero-pose FK runs once per subject."""
-    q0, _ = initial_guess(p.cm, p.st, fb.targets, fb.weights, p.scale, p.offsets, subject_index=fb.subject)
+    q0, _ = initial_guess(
+        p.cm,
+        p.st,
+        fb.targets,
+        fb.weights,
+        p.scale,
+        p.offsets,
+        sparse=p.options.sparse_start,
+        subject_index=fb.subject,
+    )
     return q0
 
 

@@ -105,6 +105,7 @@ def initial_guess(
     q_default: torch.Tensor | None = None,
     *,
     chains: bool = True,
+    sparse: bool = True,
     subject_index: torch.Tensor | None = None,
 ):
     """Start values ``q0 (B, C)`` and ``root_ok (B,)`` (cluster markers sufficed).
@@ -176,7 +177,9 @@ def initial_guess(
     out = torch.where(use.unsqueeze(-1), q1, q)
     if chains:
         ci = chain_structure(cm, st.root_segment)
-        out = chain_guess(cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment, p_t, per_frame(scale))
+        out = chain_guess(
+            cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment, p_t, per_frame(scale), sparse=sparse
+        )
     return out, ok
 
 
@@ -398,8 +401,11 @@ def chain_guess(
     root_segment: int | None,
     root_p: torch.Tensor | None = None,
     scale: torch.Tensor | None = None,
+    *,
+    sparse: bool = True,
 ) -> torch.Tensor:
-    """``q (B, C)`` with the chain coordinates filled in (a new tensor).
+    """``q (B, C)`` with the chain coordinates filled in (a new tensor); ``sparse``: also the
+    :class:`SparseJoint` s (``[ik] sparse_start``).
 
     ``ps0``: an FK pose (per frame, or per subject with ``inv (B,)`` mapping frames to its
     rows) -- only the rigid cluster geometry is read; ``y (B, M, 3)``, ``w (B, M)``.
@@ -409,7 +415,7 @@ def chain_guess(
     enough, the joint centre below it, fixed in the anchored segment underneath, is added
     (an upper arm with one elbow marker between a thorax and a forearm cluster).
     """
-    if not ci.chains and not ci.sparse:
+    if not ci.chains and not (sparse and ci.sparse):
         return q
     dt = y.dtype
     q = q.clone()
@@ -472,7 +478,7 @@ def chain_guess(
         M = Ra.transpose(1, 2) @ Rs @ ch.D.to(dt).T
         for c, v in zip(ch.coords, _decompose(cm, ch, M, None, None)):
             q[:, c] = torch.where(ok, v, q[:, c])
-    if ci.sparse:
+    if sparse and ci.sparse:
         q = _sparse_guess(cm, ci.sparse, rots, y, w, q, ps0, inv, scale)
     return q
 

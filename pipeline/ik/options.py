@@ -81,6 +81,12 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
         10_000, "largest number of frames per solver batch (memory_mb may lower it, to 64 at least)", ge=1
     )
     memory_mb: int = setting(768, "working-set budget of one solver batch (MiB)", ge=1)
+    sparse_start: bool = setting(
+        True,
+        "start a segment with too few markers for its own fit (an upper arm with one elbow marker) "
+        "from its markers about the joint centre below a placed segment; off: such segments start "
+        "at their defaults (docs/ik.md)",
+    )
     warm_start: bool = setting(
         False,
         "also solve every frame from the previous frame's solution, keep the better one, flag disagreements",

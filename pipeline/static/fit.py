@@ -155,7 +155,13 @@ def fit_static(
             active=free[idx][:, cs],
             coordinate_tasks=tasks,
             subject_names=[subjects[i] for i in idx.tolist()],
-            options=IKOptions(max_iterations=max_iterations),
+            # sparse_start off: critical markers leave rotations held only by the weak pose
+            # prior (above), so LM stops where its tolerances are met along them and the
+            # result follows the start; which segments count as "sparse" depends on the
+            # markers of the whole batch (the model is pruned to them), and a subject must
+            # get the same start alone as in any batch (measured: sparse starts moved one
+            # subject's pelvis by 1.5 deg between the two; tests/static batch == one by one)
+            options=IKOptions(max_iterations=max_iterations, sparse_start=False),
         )
         qi = res.coordinates[:, 0].to(dt)
         ok = torch.isfinite(qi).all(-1)
