@@ -9,7 +9,7 @@ BSTAMP  := $(VENV)/.installed-bench
 export MALLOC_MMAP_MAX_ := 0
 export MALLOC_TRIM_THRESHOLD_ := 100000000000
 
-.PHONY: demo test lint bench bench-quick samples clean
+.PHONY: demo test lint bench bench-quick stress samples clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -47,6 +47,10 @@ bench: $(BSTAMP)
 # same JSON lines and final ratio line, fewer frames and repeats (<= 4 min)
 bench-quick: $(BSTAMP)
 	$(BIN)/python -m benchmarks --quick
+
+# the long fault-injection campaign of issue 14 (kill/resume, fuzzing, planted, hostile names)
+stress: $(TSTAMP)
+	$(BIN)/python -m benchmarks.stress
 
 samples: $(STAMP)
 	$(BIN)/python -m pipeline.synth --archive data_samples --seed 20261213 --plan samples
