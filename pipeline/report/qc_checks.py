@@ -653,11 +653,24 @@ def crosstalk_check(clin: pd.DataFrame, opts: QCOptions):
     rows = []
     for r in t[t["flagged"]].to_dict("records"):
         side = _SIDE_WORD.get(r["side"], r["side"])
-        where = (
-            "in a conventional model's knee angles from the markers"
-            if r["method"] == "markers"
-            else "in the model's knee angles"
+        numbers = (
+            f"over the swing phase of {int(r['cycles'])} cycle(s) in {r['trials']} ({r['slope']:+.2f} deg per "
+            f"deg of flexion, {r['explained_deg']:.0f} deg of varus/valgus"
         )
+        if r["method"] == "markers":
+            msg = (
+                f"{r['session']}: thigh marker of the {side} leg probably rotated: knee varus/valgus follows "
+                f"flexion (r\u00b2 = {r['r2']:.2f}) {numbers}, in a conventional model's knee angles from the "
+                f"markers). Check the {side} thigh wand / KAD alignment with the knee flexion axis and the "
+                "lateral knee marker; if the thigh marker moved after the static, re-record it."
+            )
+        else:
+            msg = (
+                f"{r['session']}: knee varus/valgus of the {side} leg follows flexion in the model's knee angles "
+                f"(r\u00b2 = {r['r2']:.2f}) {numbers}): the fitted knee flexion axis is misaligned with this "
+                f"subject's knee (a rotated thigh or knee marker, or a marker set without a medial knee marker "
+                "that cannot fix the axis). Read the knee varus/valgus of these trials with caution."
+            )
         rows.append(
             _flag(
                 "knee_crosstalk",
@@ -665,12 +678,8 @@ def crosstalk_check(clin: pd.DataFrame, opts: QCOptions):
                 r["r2"],
                 "r2",
                 opts.crosstalk_r2,
-                f"{r['session']}: thigh marker of the {side} leg probably rotated: knee varus/valgus follows "
-                f"flexion (r\u00b2 = {r['r2']:.2f}) over the swing phase of {int(r['cycles'])} cycle(s) in "
-                f"{r['trials']} ({r['slope']:+.2f} deg per deg of flexion, {r['explained_deg']:.0f} deg of "
-                f"varus/valgus, {where}). Check the {side} thigh wand / KAD alignment with the knee flexion "
-                "axis and the lateral knee marker; if the thigh marker moved after the static, re-record it.",
-                marker=f"{'R' if side == 'right' else 'L'}THI",
+                msg,
+                marker=f"{'R' if side == 'right' else 'L'}THI" if r["method"] == "markers" else None,
                 segment=f"femur_{side[0]}",
                 z=r["z"],
             )

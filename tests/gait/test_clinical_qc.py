@@ -180,6 +180,13 @@ def test_crosstalk_check_thresholds_and_message():
         "thigh marker of the right leg probably rotated: knee varus/valgus follows flexion (r\u00b2 = 0.83)"
         in flags["message"][0]
     )
+    assert flags["marker"][0] == "RTHI"
+    # the model's own knee angles: the fitted axis is misaligned, no marker is blamed
+    ik = [dict(r, method="ik") for r in rows]
+    _, flags = crosstalk_check(_clin(ik), QCOptions())
+    assert flags["session"].tolist() == ["BAD"]
+    assert "fitted knee flexion axis is misaligned" in flags["message"][0]
+    assert "probably rotated" not in flags["message"][0] and pd.isna(flags["marker"][0])
     # below the absolute limits but a dataset outlier
     rows[-1]["detail"] = {"r2": 0.55, "slope": 0.12, "explained_deg": 8.0, "cycles": 3}
     _, flags = crosstalk_check(_clin(rows), QCOptions())
