@@ -42,7 +42,8 @@ from ..ik.status import Status, is_solved
 from ..io.batch import build_batch
 from ..io.session import load_session
 from ..model.loaders import load_model
-from ..report.dataset import stage_session_dataset
+from ..report.dataset import stage_session_dataset, stage_tables
+from ..report.gait_files import gait_dataset_tables
 from ..report.subject_files import write_static_outputs, write_subject_outputs
 from ..static.api import process_static
 from ..static.options import StaticOptions
@@ -294,6 +295,9 @@ class _Batch:
                 gait=gait,
             )
             stage_session_dataset(staged, scaled, results, batch, s, session=it.name, subject=o.subject)
+            if gait is not None:
+                # cycles, curves (the report's per-cycle pictures), events, ...: docs/dataset.md
+                stage_tables(staged, gait_dataset_tables(gait), subject=o.subject or it.name)
         except Exception as e:  # noqa: BLE001 - e.g. a full disk for this session only
             o.warnings = warns
             self.fail(it, "write", e, {**timings, "write": time.perf_counter() - t0}, staged, o)

@@ -44,6 +44,7 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..core.atomic import atomic_write, commit_folder
 from ..core.errors import PipelineError
+from ..gait.analysis import EVENT_COLUMNS
 from ..io.dataset import (
     DATASET,
     PART_FILE,
@@ -52,6 +53,7 @@ from ..io.dataset import (
     table_metadata,
 )
 from ..model.loaders import load_model
+from .gait_files import DATASET_TABLES, dataset_table
 from .qc import _read_csv as _read
 from .subject_files import motion_stems
 from .tables import IK_SUMMARY_COLUMNS, missing_data_from_batch, subject_rows
@@ -71,6 +73,7 @@ __all__ = [
     "commit_session_dataset",
     "write_run_tables",
     "session_dataset_from_files",
+    "gait_tables_from_files",
     "sync_dataset",
 ]
 
@@ -117,6 +120,28 @@ UNITS: dict[str, dict[str, str]] = {
     "qc_asymmetry": {"right": _COUNT, "left": _COUNT, "asymmetry": _COUNT},
     "qc_joint_centre_methods": {"sessions": _COUNT},
     "qc_moved_markers": {"pairs": _COUNT, "changed_pairs": _COUNT},
+    # the gait tables (report/gait_files.py; docs/gait.md): frame numbers are labels, as in angles
+    "cycles": {
+        "cycle": "",
+        "start_frame": "",
+        "end_frame": "",
+        "foot_off_frame": "",
+        "turn_deg": "deg",
+    },
+    "curves": {"cycle": "", "percent": "% cycle"},
+    "gait_events": {"frame": "", "time": "s"},
+    "gait_trials": {
+        "frames": _COUNT,
+        "events": _COUNT,
+        "progression_speed_m_per_s": "m/s",
+        "cycles_right": _COUNT,
+        "cycles_left": _COUNT,
+        "used_right": _COUNT,
+        "used_left": _COUNT,
+    },
+    "spatiotemporal_summary": {"mean": "see column unit", "sd": "see column unit", "cycles": _COUNT},
+    "gait_mean_curves": {"percent": "% cycle", "cycles": _COUNT},
+    "clinical_qc": {"value": "see column unit"},
 }
 #: units by column-name pattern, after the table's own list (first match wins)
 _PATTERNS = (
@@ -416,12 +441,44 @@ def session_dataset_from_files(folder: str | Path) -> dict[str, pd.DataFrame]:
                 _long_errors(vals, np.zeros(vals.shape, bool), list(e.columns.drop("time")), stem, first)
             )
     tables["trials"] = summ
+    stems = dict(zip(summ["trial"].astype(str), summ["stem"].astype(str))) if "stem" in summ.columns else {}
+    tables.update(gait_tables_from_files(folder, stems))
     if ang:
         tables["angles"] = pd.concat(ang, ignore_index=True)
         tables["angles"].attrs["units"] = {k: v for a in ang for k, v in a.attrs["units"].items()}
     if err:
         tables["marker_errors"] = pd.concat(err, ignore_index=True)
     return tables
+
+
+def gait_tables_from_files(folder: str | Path, stems: Mapping[str, str]) -> dict[str, pd.DataFrame]:
+    """:func:`~pipeline.report.gait_files.gait_dataset_tables` rebuilt from a session folder's CSVs (their precision);
+    ``stems[trial]`` = the trial's output stem (default: the trial name).  ``{}`` without
+    ``gait_trials.csv`` (no gait analysis in that run)."""
+    folder = Path(folder)
+    trials = _read(folder / "gait_trials.csv")
+    if trials is None:
+        return {}
+    found: dict[str, pd.DataFrame | None] = {"gait_trials": trials}
+    events, curves = [], []
+    for trial in trials["trial"].astype(str) if len(trials) else []:
+        stem = stems.get(trial, trial)
+        ev = _read(folder / f"{stem}_events.csv")
+        if ev is not None:
+            events.append(ev.assign(trial=trial)[["trial", *EVENT_COLUMNS]])
+        cyc = _read(folder / f"{stem}_cycles.csv")
+        if cyc is not None:
+            curves.append(cyc)
+    found["gait_events"] = pd.concat(events, ignore_index=True) if events else None
+    found["curves"] = pd.concat(curves, ignore_index=True) if curves else None
+    for name in ("cycles", "spatiotemporal_summary", "gait_mean_curves", "clinical_qc"):
+        found[name] = _read(folder / DATASET_TABLES[name][1])
+    out = {}
+    for name in DATASET_TABLES:
+        df = found.get(name)
+        if df is not None and len(df):
+            out[name] = dataset_table(name, df)
+    return out
 
 
 def _coordinate_units(folder: Path) -> dict[str, str]:

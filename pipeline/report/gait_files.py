@@ -25,6 +25,13 @@ Per session:
 
 Formats and definitions: ``docs/gait.md``.  Every file goes through
 :func:`pipeline.core.atomic.atomic_write`.
+
+The same tables go into the run's dataset (``docs/dataset.md``) under the names of
+:data:`DATASET_TABLES`: :func:`gait_dataset_tables` from the in-memory results (the worker,
+next to the CSVs), :func:`pipeline.report.dataset.gait_tables_from_files` from a session
+folder's CSVs (runs written before the dataset held them), both through
+:func:`dataset_table`.  Both give the same columns; text cells that are
+empty in the CSV are null in both.
 """
 
 from __future__ import annotations
@@ -33,15 +40,37 @@ import json
 from collections.abc import Mapping
 from pathlib import Path
 
-from ..core.atomic import atomic_write
-from ..gait.analysis import SubjectGait
+import pandas as pd
 
-__all__ = ["write_gait_outputs", "GAIT_FILES", "CLINICAL_FILE"]
+from ..core.atomic import atomic_write
+from ..gait.analysis import SPATIOTEMPORAL_UNITS, SubjectGait
+
+__all__ = [
+    "write_gait_outputs",
+    "GAIT_FILES",
+    "CLINICAL_FILE",
+    "DATASET_TABLES",
+    "gait_dataset_tables",
+    "dataset_table",
+]
 
 #: fixed names of the per-session gait files
 GAIT_FILES = ("gait_trials.csv", "spatiotemporal.csv", "spatiotemporal_summary.csv", "gait_curves.csv")
 CLINICAL_FILE = "clinical_qc.csv"
 _FLOAT = "%.10g"
+#: dataset table -> (SubjectGait.tables() key, per-session CSV); ``cycles`` holds one row per
+#: cycle (spatiotemporal.csv), ``curves`` the 0..100 % joint angles of every cycle (the
+#: ``<stem>_cycles.csv`` files) in the shape the report draws; ``gait_`` prefixes keep
+#: clear of the IK tables (``trials``)
+DATASET_TABLES = {
+    "cycles": ("cycles", "spatiotemporal.csv"),
+    "curves": ("curves", "<stem>_cycles.csv"),
+    "gait_events": ("events", "<stem>_events.csv"),
+    "gait_trials": ("trials", "gait_trials.csv"),
+    "spatiotemporal_summary": ("spatiotemporal_summary", "spatiotemporal_summary.csv"),
+    "gait_mean_curves": ("mean_curves", "gait_curves.csv"),
+    "clinical_qc": (None, CLINICAL_FILE),
+}
 
 
 def _csv(df, path: Path) -> Path:
@@ -65,3 +94,31 @@ def write_gait_outputs(gait: SubjectGait, folder: str | Path, stems: Mapping[str
         df = gait.clinical.assign(detail=[json.dumps(d, sort_keys=True) for d in gait.clinical["detail"]])
         written.append(_csv(df, folder / CLINICAL_FILE))
     return written
+
+
+def dataset_table(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` as dataset table ``name``: empty text cells as null (a CSV cannot tell them
+    apart from missing ones), the spatiotemporal units in ``attrs`` for ``cycles``."""
+    out = df.copy()
+    for c in out.columns:
+        if out[c].dtype == object or pd.api.types.is_string_dtype(out[c].dtype):
+            out[c] = out[c].astype(object).map(lambda v: None if isinstance(v, str) and v == "" else v)
+    out.attrs["units"] = dict(SPATIOTEMPORAL_UNITS) if name == "cycles" else dict(df.attrs.get("units") or {})
+    return out
+
+
+def gait_dataset_tables(gait: SubjectGait) -> dict[str, pd.DataFrame]:
+    """The dataset tables of one subject's gait analysis (:data:`DATASET_TABLES`); empty
+    tables are left out (a session without cycles has no ``cycles`` / ``curves`` partition)."""
+    tables = gait.tables()
+    out = {}
+    for name, (key, _) in DATASET_TABLES.items():
+        if key is None:
+            if gait.clinical is None:
+                continue
+            df = gait.clinical.assign(detail=[json.dumps(d, sort_keys=True) for d in gait.clinical["detail"]])
+        else:
+            df = tables[key]
+        if len(df):
+            out[name] = dataset_table(name, df)
+    return out

@@ -20,25 +20,10 @@ from pipeline.cli import main as cli_main
 from pipeline.core.errors import SessionError
 from pipeline.io.dataset import DATASET, partition_dir
 from pipeline.io.mot import read_motion
+from tests.tables import assert_same_table as _same
 
 DONE = ["S01", "S02", "S03", "S04", "S05", "S07"]  # big_run: S06 and nostatic failed
 STATIC_TABLES = ("scale_factors", "joint_centers", "markers", "missing_data")
-
-
-def _same(a: pd.DataFrame, b: pd.DataFrame, *, rtol=1e-9, atol=0.0, what=""):
-    """Column by column: numbers within tolerance (NaN = NaN), everything else as text."""
-    assert list(a.columns) == list(b.columns), what
-    assert len(a) == len(b), what
-    for c in a.columns:
-        x, y = a[c], b[c]
-        if x.dtype.kind in "iuf" and y.dtype.kind in "iuf":
-            np.testing.assert_allclose(
-                x.to_numpy(float), y.to_numpy(float), rtol=rtol, atol=atol, err_msg=f"{what} {c}"
-            )
-        else:
-            xs = [None if pd.isna(v) else str(v) for v in x]
-            ys = [None if pd.isna(v) else str(v) for v in y]
-            assert xs == ys, f"{what} {c}"
 
 
 def test_round_trip_equals_the_csvs(big_run):
