@@ -120,6 +120,10 @@ UNITS: dict[str, dict[str, str]] = {
     "qc_asymmetry": {"right": _COUNT, "left": _COUNT, "asymmetry": _COUNT},
     "qc_joint_centre_methods": {"sessions": _COUNT},
     "qc_moved_markers": {"pairs": _COUNT, "changed_pairs": _COUNT},
+    # the clinical QC tables (report/qc_checks.py; docs/reports.md)
+    "qc_knee_crosstalk": {"cycles": _COUNT, "r2": _COUNT, "slope": "deg/deg"},
+    "qc_static_pose": {"value": "see column unit", "threshold": "see column unit"},
+    "qc_anthropometry": {"value": "see column unit"},
     # the gait tables (report/gait_files.py; docs/gait.md): frame numbers are labels, as in angles
     "cycles": {
         "cycle": "",

@@ -177,6 +177,7 @@ def test_gait_cycles_give_mean_and_sd_curves(demo_run, tmp_path):
             )
         )
     curves = pd.concat(rows, ignore_index=True)
+    shutil.rmtree(out / "dataset" / "curves")  # the demo's own cycles (tests/gait/test_run_gait.py)
     part = partition_dir(out, "curves", "S01")
     part.mkdir(parents=True)
     write_parquet(part / "part-0.parquet", "curves", curves.assign(subject="S01"))
