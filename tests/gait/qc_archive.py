@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from pipeline.synth import ARCHIVE_OPTIONS, ARCHIVE_PLANS, make_subjects, write_session
-from tests.archive.synth_archive import _misplace
+from pipeline.synth.faults import misplace_marker
 
 OPTIONS = dataclasses.replace(
     ARCHIVE_OPTIONS, static_frames=80, motion_frames=250, motions=1
@@ -66,7 +66,7 @@ def write_pig_lab(root: Path, n: int = 8, *, seed: int = 31, faults: dict | None
             subj = _moving_static(subj, s)
         else:
             marker, delta = FAULTS[fault]
-            subj = _misplace(subj, s, marker, delta)
+            subj = misplace_marker(subj, s, marker, delta)
     root.mkdir(parents=True, exist_ok=True)
     folders = [write_session(root / subj.names[s], subj, s, PIG_LAB.layout) for s in range(n)]
     (root / "pig.toml").write_text(PIG_CONFIG, encoding="utf-8")

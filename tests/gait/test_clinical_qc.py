@@ -28,7 +28,7 @@ from pipeline.report.qc_checks import (
 )
 from pipeline.static.joint_centers import chord
 from pipeline.synth import SynthOptions, make_subjects
-from tests.archive.synth_archive import _misplace
+from pipeline.synth.faults import misplace_marker
 from tests.gait.qc_archive import FAULTS, MARKERS, REMOVE, write_pig_lab
 from tests.gait.real_data import pig_motion
 
@@ -88,7 +88,7 @@ def test_the_static_calibrates_a_thigh_marker_placed_anywhere():
     subj = make_subjects("full_body", 1, 4, options=o, markers=MARKERS, remove=REMOVE)
     clean = subj
     marker, delta = FAULTS["thigh_rotated"]
-    subj = _misplace(subj, 0, marker, delta)
+    subj = misplace_marker(subj, 0, marker, delta)
     m = subj.model
     kws = _kw(subj)
     ix = {j.name: k for k, j in enumerate(m.joints)}
