@@ -43,6 +43,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..core.atomic import atomic_write
+from ..core.csv_safe import csv_safe
 from ..gait.analysis import SPATIOTEMPORAL_UNITS, SubjectGait
 
 __all__ = [
@@ -74,7 +75,8 @@ DATASET_TABLES = {
 
 
 def _csv(df, path: Path) -> Path:
-    return atomic_write(path, lambda p: df.to_csv(p, index=False, float_format=_FLOAT))
+    # trial names and labels come from other people's files: no cell may start a formula
+    return atomic_write(path, lambda p: csv_safe(df).to_csv(p, index=False, float_format=_FLOAT))
 
 
 def write_gait_outputs(gait: SubjectGait, folder: str | Path, stems: Mapping[str, str]) -> list[Path]:

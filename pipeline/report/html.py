@@ -1,6 +1,7 @@
 """``DIR/report.html``: one self-contained page (inline CSS and images, no scripts, relative links).
 
-Sections: run summary, failed sessions with their reasons, QC flags (what to
+Sections: run summary, failed sessions with their reasons, failed trials (unreadable
+motion trials of sessions that ran) with reason and fix, QC flags (what to
 check; each links to its session's section), pictures (marker offsets across
 subjects, a markers x trials IK-residual heat map, a missing-data heat map), the
 sessions table, one collapsible section per session (its flags, failure and fix,
@@ -332,12 +333,21 @@ def render_report(out_dir: str | Path, qc: QCResult) -> str:
         if len(qc.flags)
         else qc.flags
     )
+    tf = qc.tables.get("trial_findings")
+    failed_trials = (
+        tf[tf["code"] == "trial_failed"][["session", "file", "message", "fix"]].rename(
+            columns={"file": "trial", "message": "reason"}
+        )
+        if tf is not None and len(tf)
+        else None
+    )
     sess = s[
         [
             "session",
             "status",
             "subject",
             "trials",
+            "trials_failed",
             "frames",
             "fit_rms_mm",
             "ik_rms_mm",
@@ -362,6 +372,10 @@ def render_report(out_dir: str | Path, qc: QCResult) -> str:
         _summary(qc, out),
         "<h2>Failed sessions</h2>",
         _table(failed, {"session": section_link}, empty="none"),
+        "<h2>Failed trials</h2>",
+        '<p class="note">Motion trials that could not be read; their sessions were processed '
+        "without them.</p>",
+        _table(failed_trials, {"session": folder_link}, empty="none"),
         "<h2>QC flags: what to check</h2>",
         '<p class="note">Marker offsets are compared in the unscaled model frame (offset / segment scale) '
         "against the dataset median; z = deviation / (1.4826 MAD), largest axis.  Thresholds: "
