@@ -59,3 +59,57 @@ class QCOptions(Options, section="qc", doc="Dataset QC thresholds (`mocap run`, 
         "between the static and a motion trial (it was moved after the static; spec 2)",
         gt=0.0,
     )
+    # clinical QC of marker placement (report/qc_checks.py; measures: pipeline/gait/clinical.py)
+    crosstalk_r2: float = setting(
+        0.6,
+        "knee crosstalk: flag a side whose knee varus/valgus follows flexion over swing with r^2 >= this ...",
+        gt=0.0,
+        le=1.0,
+    )
+    crosstalk_min_deg: float = setting(
+        10.0, "... and flexion explains at least this much varus/valgus per swing (deg)", gt=0.0
+    )
+    max_static_sd_mm: float = setting(
+        20.0,
+        "static stillness: flag a marker moving more than this (RMS SD over the static frames, mm)",
+        gt=0.0,
+    )
+    max_static_median_sd_mm: float = setting(
+        6.0,
+        "static stillness: flag when the median marker moves more than this (the whole subject, mm)",
+        gt=0.0,
+    )
+    max_pelvis_obliquity_deg: float = setting(
+        5.0, "static pose: flag an ASIS line tilted more than this (deg; spec 3.1: the pelvis level)", gt=0.0
+    )
+    max_foot_height_difference_mm: float = setting(
+        30.0, "static pose: flag right/left heel or toe heights differing by more than this (mm)", gt=0.0
+    )
+    max_leg_line_angle_deg: float = setting(
+        10.0,
+        "static pose: flag knee or ankle marker lines turned more than this from the ASIS line where a "
+        "knee/ankle rule without medial markers needs parallel legs (deg; spec 5.2/5.3)",
+        gt=0.0,
+    )
+    max_elbow_flexion_deg: float = setting(
+        30.0,
+        "static pose: flag an elbow flexed more than this where an elbow/wrist axis rule needs the arms "
+        "straight at the side (deg; spec 5.5/5.6)",
+        gt=0.0,
+    )
+    min_hip_method_dev_mm: float = setting(
+        6.0,
+        "hip-method disagreement: flag a Bell/Davis/Harrington hip-centre distance this far from the "
+        "dataset's median (mm) and beyond z_threshold",
+        gt=0.0,
+    )
+    max_stature_error: float = setting(
+        0.10,
+        "flag a stature implied by the scale factors more than this fraction off the entered one",
+        gt=0.0,
+    )
+    max_leg_asymmetry: float = setting(
+        0.04, "flag right/left leg lengths (hip to ankle centre) differing by more than this fraction", gt=0.0
+    )
+    min_bmi: float = setting(13.0, "flag a body-mass index (mass / height^2) below this (kg/m^2)", gt=0.0)
+    max_bmi: float = setting(45.0, "flag a body-mass index (mass / height^2) above this (kg/m^2)", gt=0.0)

@@ -31,6 +31,7 @@ from pathlib import Path
 from ..core.atomic import atomic_write, atomic_write_text
 from ..core.csv_safe import csv_safe
 from ..io.ik_files import safe_stem, unique_stems, write_ik_outputs
+from .gait_files import CLINICAL_FILE, GAIT_FILES, write_gait_outputs
 from .rigidity import rigidity_table
 from .tables import ik_summary_table, missing_data_from_batch, subject_rows
 
@@ -62,6 +63,7 @@ _RESERVED = (
     "missing_data",
     "rigidity",
     "error",
+    *(Path(f).stem for f in (*GAIT_FILES, CLINICAL_FILE)),
 )
 
 
@@ -149,14 +151,16 @@ def write_subject_outputs(
     name: str | None = None,
     formats: Sequence[str] = ("mot",),
     reports: bool = True,
+    gait=None,
     failed_trials: Sequence[tuple[str, str, str | None]] = (),
 ) -> list[Path]:
     """Static outputs, IK files per motion trial, ``ik_summary.csv`` and ``missing_data.csv``.
 
     ``ik_results[t]`` is the IKResult of motion slot t (rows = ``batch`` subjects); the
-    subject must have a static result (``scaled.ok[s]``).  ``failed_trials``: ``(file,
-    reason, fix)`` of motion trials that could not be read (rows of ``ik_summary.csv``
-    with status ``failed``).
+    subject must have a static result (``scaled.ok[s]``).  ``gait``: the subject's
+    :class:`pipeline.gait.SubjectGait`, written by :mod:`.gait_files` (events, cycles,
+    spatiotemporal parameters, mean curves).  ``failed_trials``: ``(file, reason, fix)`` of
+    motion trials that could not be read (rows of ``ik_summary.csv`` with status ``failed``).
     """
     folder = Path(folder)
     name = safe_stem(name or scaled.subjects[s])
@@ -178,4 +182,6 @@ def write_subject_outputs(
     written.append(_csv(summary, folder / "ik_summary.csv"))
     written.append(_csv(missing_data_from_batch(batch, s), folder / "missing_data.csv"))
     written.append(_csv(rigidity_table(scaled, batch, s), folder / "rigidity.csv"))
+    if gait is not None:
+        written += write_gait_outputs(gait, folder, dict(zip(trials, stems)))
     return written
