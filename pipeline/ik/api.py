@@ -19,6 +19,7 @@ Passes 3 and 4 keep a new solution only where it beats the current one
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Iterator, Mapping
@@ -29,11 +30,26 @@ import torch
 from ..core.config import options_from_dict
 from ..core.errors import ConfigError, SolverError
 from ..model.compile import CompiledModel, compile_model
-from ..model.kinematics import fk
+from ..model.kinematics import pose
 from ..model.spec import Model
+from .continuity import branch_penalty, periodic_coordinates, unwrap
 from .frames import FrameBatch
 from .init import initial_guess
 from .result import IKResult
+from .robust import (
+    LOSSES,
+    SCALES,
+    Reject,
+    RobustRule,
+    frame_threshold,
+    irls_weights,
+    masked_median,
+    reject,
+    sample_faults,
+    swap_gain,
+    swap_pairs,
+    truncated_cost,
+)
 from .solver import LMOptions, LMOutput, solve_frames
 from .status import STATUS_DTYPE, Status
 from .structure import IKStructure, ik_structure
@@ -67,6 +83,23 @@ _MIN_CHUNK = 64
 #: this fraction: equal costs (the same minimum, reached again) keep the first solution, so
 #: round-off never flips a frame between passes or flags a disagreement for nothing
 _BETTER_RTOL = 1e-9
+#: two solutions whose costs differ by less than this fraction are the same minimum (e.g.
+#: the two Euler-angle triples of one pose): the branch inside the ranges and nearer the
+#: defaults is kept (continuity.branch_penalty)
+_SAME_COST_RTOL = 1e-6
+#: solutions of one minimum differ by less than this (rad, summed over the rotations) where
+#: they are not different branches: the convergence tolerance is ~1e-5 rad per coordinate
+_SAME_BRANCH_RAD = 0.02
+#: rounds of the flip stage: each re-solves the frames next to a jump from their neighbours,
+#: so a flipped stretch of frames is repaired from both ends, two frames per round
+_FLIP_ROUNDS = 50
+#: a trial with jumps in more than this fraction of its frames is not repaired frame by frame
+_MAX_SPIKE_FRACTION = 0.2
+#: LM iterations of one IRLS pass at most: it only has to move the solution away from the
+#: gross errors; the solve after the rejection converges
+_IRLS_ITERATIONS = 10
+#: codes of ``_Solutions.flip`` / ``IKResult.flip``
+FLIP_NONE, FLIP_FIXED, FLIP_KEPT = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -97,6 +130,14 @@ class IKOptions:
     zero pose; the lowest cost wins (a changed solution is flagged like a disagreement).
     chunk: frames per solver batch, further capped so that one batch's working set (dense
     C x C and step x step blocks) stays within ``memory_mb``.
+    robust (docs/ik.md "Robust solve"): frames where some marker's residual exceeds
+    ``tau = max(reject_k x scale, reject_min_mm)`` (scale from the frame's own residuals,
+    ``robust_scale`` = "median" or "mad", at least ``robust_floor_mm``) are re-solved:
+    ``robust_iterations`` IRLS passes with the ``robust_loss`` weight ("none", "huber",
+    "cauchy", "geman_mcclure"), then markers above ``tau`` are rejected (weight 0 in that
+    frame, reported) and the frame is solved again without them.  robust_start: the
+    closed-form start leaves out cluster markers further than ``reject_min_mm`` from the
+    fit of the others.
     """
 
     dtype: str = "float64"
@@ -115,6 +156,19 @@ class IKOptions:
     min_markers: int = 3
     observability: float = 1e-9
     marker_weights: Mapping[str, float] = field(default_factory=dict)
+    robust: bool = True
+    robust_loss: str = "geman_mcclure"
+    robust_scale: str = "median"
+    robust_floor_mm: float = 5.0
+    reject_k: float = 6.0
+    reject_min_mm: float = 100.0
+    robust_iterations: int = 2
+    robust_start: bool = True
+    detect_swaps: bool = True
+    fix_swaps: bool = True
+    swap_min_mm: float = 30.0
+    flips: bool = True
+    flip_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if self.dtype not in _DTYPES:
@@ -126,6 +180,15 @@ class IKOptions:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ConfigError(f"[ik] {name} must be > 0")
+        if self.robust_loss not in LOSSES:
+            raise ConfigError(f"[ik] robust_loss must be one of {list(LOSSES)}, not {self.robust_loss!r}")
+        if self.robust_scale not in SCALES:
+            raise ConfigError(f"[ik] robust_scale must be one of {list(SCALES)}, not {self.robust_scale!r}")
+        for name in ("robust_floor_mm", "reject_k", "reject_min_mm", "flip_deg", "swap_min_mm"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"[ik] {name} must be > 0")
+        if not isinstance(self.robust_iterations, int) or self.robust_iterations < 0:
+            raise ConfigError("[ik] robust_iterations must be an integer >= 0")
 
     @staticmethod
     def from_dict(d: Mapping, *, source: str | None = None) -> IKOptions:
@@ -134,6 +197,19 @@ class IKOptions:
     @property
     def torch_dtype(self) -> torch.dtype:
         return _DTYPES[self.dtype]
+
+    def robust_rule(self) -> RobustRule | None:
+        """The robust stage's settings in metres, None when ``robust`` is off."""
+        if not self.robust:
+            return None
+        return RobustRule(
+            loss=self.robust_loss,
+            scale=self.robust_scale,
+            floor=self.robust_floor_mm * 1e-3,
+            k=self.reject_k,
+            minimum=self.reject_min_mm * 1e-3,
+            iterations=self.robust_iterations,
+        )
 
     def lm(self) -> LMOptions:
         tol = _DEFAULT_TOLERANCES[self.dtype]
@@ -188,6 +264,9 @@ class _IKProblem:
     hi: torch.Tensor
     rotational: torch.Tensor
     chunk: int
+    rule: RobustRule | None
+    faults: torch.Tensor
+    pairs: torch.Tensor
 
     @property
     def B(self) -> int:
@@ -203,14 +282,32 @@ class _IKProblem:
         for a in range(0, rows.numel(), self.chunk):
             yield a, rows[a : a + self.chunk]
 
-    def frame_batch(self, idx: torch.Tensor) -> FrameBatch:
+    def frame_batch(
+        self,
+        idx: torch.Tensor,
+        sol: _Solutions | None = None,
+        *,
+        reject: bool = True,
+        source: torch.Tensor | None = None,
+    ) -> FrameBatch:
         """Rows ``idx (n,)`` as solver input: targets zero-filled where missing, weights
-        ``(n, M)`` the subject's marker weights times observed."""
+        ``(n, M)`` the subject's marker weights times observed.  Given the current solutions
+        ``sol``: each model marker takes the data of its corrected label (``sol.source``,
+        after a fixed label swap) and, with ``reject``, weight 0 where it was rejected in
+        that frame.  ``source (n, M)`` overrides the labels (a swap under test)."""
         dt = self.dtype
         sb = self.subject[idx]
         mk = self.mask[idx]
+        y = self.targets[idx]
+        if source is None and sol is not None and bool(sol.relabelled[idx].any()):
+            source = sol.source[idx].long()
+        if source is not None:
+            y = y.gather(1, source.unsqueeze(-1).expand(-1, -1, 3))
+            mk = mk.gather(1, source)
+        if sol is not None and reject:
+            mk = mk & (sol.rejected[idx] == Reject.NONE)
         return FrameBatch(
-            targets=torch.where(mk.unsqueeze(-1), self.targets[idx].to(dt), torch.zeros((), dtype=dt)),
+            targets=torch.where(mk.unsqueeze(-1), y.to(dt), torch.zeros((), dtype=dt)),
             weights=self.weights[sb] * mk.to(dt),
             free=self.free[sb],
             task_ref=self.task_ref.expand(idx.numel(), -1),
@@ -243,6 +340,18 @@ def _frame_bytes(cm: CompiledModel, dtype: torch.dtype) -> int:
         + _FRAME_PER_SEGMENT * cm.n_segments
     )
     return torch.finfo(dtype).bits // 8 * scalars
+
+
+def _sample_faults(targets, mask, frames, options: IKOptions) -> torch.Tensor:
+    """``(B, M)`` int8 :class:`~pipeline.ik.robust.Reject` codes of samples that cannot be
+    marker positions (frozen, at the origin, duplicated), per trial; none without ``robust``."""
+    S, F, M = mask.shape
+    out = torch.zeros(S, F, M, dtype=torch.int8)
+    if options.robust:
+        for s_ in range(S):
+            n = int(frames[s_])
+            out[s_, :n] = sample_faults(targets[s_, :n], mask[s_, :n])
+    return out.reshape(S * F, M)
 
 
 def _prepare(
@@ -318,6 +427,9 @@ def _prepare(
         hi=cm.coord_max.to(dt),
         rotational=torch.tensor([c.kind == "rotational" for c in m.coordinates]),
         chunk=chunk,
+        rule=options.robust_rule(),
+        faults=_sample_faults(targets, mask, frames, options),
+        pairs=swap_pairs([mk.name for mk in m.markers], cm.marker_seg.tolist()),
     )
 
 
@@ -329,7 +441,14 @@ def _prepare(
 class _Solutions:
     """Best solution so far of every row, updated in place by the passes: q ``(B, C)`` (NaN
     until solved), cost ``(B,)``, iterations ``(B,)`` int32 (summed over the passes that
-    won), status ``(B,)`` int8, unobservable ``(B, C)``, disagreement ``(B,)`` bool."""
+    won), status ``(B,)`` int8, unobservable ``(B, C)``, disagreement ``(B,)`` bool,
+    rejected ``(B, M)`` int8 :class:`~pipeline.ik.robust.Reject` code of the samples left
+    out of each frame (data faults from the start, outliers of the robust stage); wrapped
+    ``(B, C)`` bool coordinates moved by whole turns (continuity); flip ``(B,)`` int8
+    (:data:`FLIP_FIXED` re-solved from a neighbour, :data:`FLIP_KEPT` a jump that stays);
+    swapped ``(B, M)`` int16 the marker whose label marker m's was found exchanged with
+    (-1 none); source ``(B, M)`` int16 the label (data column) each model marker takes --
+    itself unless ``fix_swaps`` exchanged them; relabelled ``(B,)`` rows where it did."""
 
     q: torch.Tensor
     cost: torch.Tensor
@@ -337,10 +456,16 @@ class _Solutions:
     status: torch.Tensor
     unobservable: torch.Tensor
     disagreement: torch.Tensor
+    rejected: torch.Tensor
+    wrapped: torch.Tensor
+    flip: torch.Tensor
+    swapped: torch.Tensor
+    source: torch.Tensor
+    relabelled: torch.Tensor
 
     @staticmethod
     def empty(p: _IKProblem) -> _Solutions:
-        B, C, dt = p.B, p.cm.n_coords, p.dtype
+        B, C, M, dt = p.B, p.cm.n_coords, p.cm.n_markers, p.dtype
         return _Solutions(
             q=torch.full((B, C), float("nan"), dtype=dt),
             cost=torch.full((B,), float("nan"), dtype=dt),
@@ -348,6 +473,12 @@ class _Solutions:
             status=torch.full((B,), Status.PADDING, dtype=STATUS_DTYPE),
             unobservable=torch.zeros(B, C, dtype=torch.bool),
             disagreement=torch.zeros(B, dtype=torch.bool),
+            rejected=p.faults.clone(),
+            wrapped=torch.zeros(B, C, dtype=torch.bool),
+            flip=torch.zeros(B, dtype=torch.int8),
+            swapped=torch.full((B, M), -1, dtype=torch.int16),
+            source=torch.arange(M, dtype=torch.int16).expand(B, M).clone(),
+            relabelled=torch.zeros(B, dtype=torch.bool),
         )
 
     @staticmethod
@@ -390,20 +521,47 @@ class _Solutions:
 # starts and one solve
 
 
-def _solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor) -> LMOutput:
-    return solve_frames(p.cm, fb, q0, task_weight=p.task_weight, options=p.lm)
+def _solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor, *, max_iterations: int | None = None) -> LMOutput:
+    lm = (
+        p.lm
+        if max_iterations is None
+        else dataclasses.replace(p.lm, max_iterations=min(max_iterations, p.lm.max_iterations))
+    )
+    return solve_frames(p.cm, fb, q0, task_weight=p.task_weight, options=lm)
+
+
+def _outlier_tol(p: _IKProblem) -> float | None:
+    """Cluster-fit tolerance of the robust start (m), None for the plain start."""
+    return p.rule.minimum if p.rule is not None and p.options.robust_start else None
 
 
 def _cold_start(p: _IKProblem, fb: FrameBatch) -> torch.Tensor:
     """Closed-form start (root Kabsch + chains); the zero-pose FK runs once per subject."""
-    q0, _ = initial_guess(p.cm, p.st, fb.targets, fb.weights, p.scale, p.offsets, subject_index=fb.subject)
+    q0, _ = initial_guess(
+        p.cm,
+        p.st,
+        fb.targets,
+        fb.weights,
+        p.scale,
+        p.offsets,
+        subject_index=fb.subject,
+        outlier_tol=_outlier_tol(p),
+    )
     return q0
 
 
 def _zero_start(p: _IKProblem, fb: FrameBatch) -> torch.Tensor:
     """Root from Kabsch, every other free coordinate at its anatomical zero (within range)."""
     q0, _ = initial_guess(
-        p.cm, p.st, fb.targets, fb.weights, p.scale, p.offsets, chains=False, subject_index=fb.subject
+        p.cm,
+        p.st,
+        fb.targets,
+        fb.weights,
+        p.scale,
+        p.offsets,
+        chains=False,
+        subject_index=fb.subject,
+        outlier_tol=_outlier_tol(p),
     )
     z = torch.clamp(torch.zeros_like(q0), p.lo, p.hi)
     keep = torch.zeros(p.cm.n_coords, dtype=torch.bool)
@@ -421,12 +579,371 @@ def _cold_pass(p: _IKProblem, progress) -> _Solutions:
     rows = p.real_rows
     done = 0
     for _, idx in p.chunks(rows):
-        fb = p.frame_batch(idx)
+        fb = p.frame_batch(idx, sol)
         sol.store(p, idx, _solve(p, fb, _cold_start(p, fb)))
         done += idx.numel()
         if progress is not None:
             progress(done, rows.numel())
     return sol
+
+
+def _preferred(p: _IKProblem, cost_a, q_a, cost_b, q_b, seen: torch.Tensor | None = None) -> torch.Tensor:
+    """``(n,)`` bool: solution a (``cost (n,)``, ``q (n, C)``) is preferred to b -- a lower
+    cost, or the same cost (``_SAME_COST_RTOL``) in a better branch: less outside the
+    coordinate ranges, else nearer the defaults (:func:`~pipeline.ik.continuity.branch_penalty`)
+    over the rotational coordinates (``seen (n, C)``: those observable in both, when known)."""
+    lower = cost_a < cost_b * (1 - _SAME_COST_RTOL)
+    same = (cost_a - cost_b).abs() <= _SAME_COST_RTOL * cost_b.abs().clamp_min(torch.finfo(p.dtype).tiny)
+    default = p.cm.coord_default.to(p.dtype)
+    cols = p.rotational if seen is None else p.rotational & seen
+    out_a, dist_a = branch_penalty(q_a, cols, p.lo, p.hi, default)
+    out_b, dist_b = branch_penalty(q_b, cols, p.lo, p.hi, default)
+    eps = _SAME_BRANCH_RAD
+    branch = (out_a < out_b - eps) | (((out_a - out_b).abs() <= eps) & (dist_a < dist_b - eps))
+    return lower | (same & branch)
+
+
+def _pick(p: _IKProblem, costs: list[torch.Tensor], outs: list[LMOutput]) -> torch.Tensor:
+    """``(n,)`` index of the preferred of several solutions of the same n frames
+    (:func:`_preferred` over the coordinates observable in both; the first on a tie);
+    solutions with a non-finite cost or coordinates never win over finite ones."""
+    best = torch.zeros(costs[0].shape[0], dtype=torch.long)
+    c_b, q_b, o_b = costs[0], outs[0].q, outs[0].observable
+    for h in range(1, len(costs)):
+        c_h, q_h, o_h = costs[h], outs[h].q, outs[h].observable
+        ok = torch.isfinite(q_h).all(-1) & torch.isfinite(c_h)
+        take = ok & (_preferred(p, c_h, q_h, c_b, q_b, o_h & o_b) | ~torch.isfinite(c_b))
+        best = torch.where(take, h, best)
+        c_b = torch.where(take, c_h, c_b)
+        q_b = torch.where(take.unsqueeze(-1), q_h, q_b)
+        o_b = torch.where(take.unsqueeze(-1), o_h, o_b)
+    return best
+
+
+def _distances(p: _IKProblem, fb: FrameBatch, q: torch.Tensor) -> torch.Tensor:
+    """``(n, M)`` distance model -> target of every marker at ``q (n, C)`` (m), with the
+    fallback drivers of inactive coordinates (the model the solver fits)."""
+    x = pose(p.cm, q, fb.scale, fb.offsets, fb.drivers).x
+    return (x - fb.targets).norm(dim=-1)
+
+
+@dataclass(frozen=True)
+class _Robust:
+    """One robust solve of n frames: the solver output and ``rejected (n, M)``."""
+
+    out: LMOutput
+    rejected: torch.Tensor
+    tau: torch.Tensor
+
+
+def _robust_solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor) -> _Robust:
+    """IRLS passes from ``q0``, then rejection of the markers above each frame's threshold
+    and a plain solve without them, repeated until the rejected set holds (``rule.rounds``)."""
+    rule = p.rule
+    assert rule is not None
+    w0 = fb.weights
+    used = w0 > 0
+    q = q0
+    iters = torch.zeros(q0.shape[0], dtype=torch.int32)
+    if rule.loss != "none":
+        for _ in range(rule.iterations):
+            r = _distances(p, fb, q)
+            tau = frame_threshold(r, used, rule)
+            out = _solve(
+                p,
+                fb.replace(weights=w0 * irls_weights(r, tau, rule.loss)),
+                q,
+                max_iterations=_IRLS_ITERATIONS,
+            )
+            q, iters = torch.where(torch.isfinite(out.q), out.q, q), iters + out.iterations
+    rej = torch.zeros_like(used)
+    for k in range(rule.rounds):
+        r = _distances(p, fb, q)
+        tau = frame_threshold(r, used, rule)
+        new = reject(r, used, tau, p.options.min_markers)
+        if k > 0 and torch.equal(new, rej):
+            break
+        rej = new
+        out = _solve(p, fb.replace(weights=w0 * (~rej).to(w0.dtype)), q)
+        q, iters = out.q, iters + out.iterations
+    out = dataclasses.replace(out, iterations=iters)
+    return _Robust(out, rej, tau)
+
+
+def _duplicate_winners(
+    y: torch.Tensor, dup: torch.Tensor, r: torch.Tensor, tau: torch.Tensor
+) -> torch.Tensor:
+    """``(n, M)`` bool: of each group of markers sharing one position (``dup (n, M)``,
+    targets ``y (n, M, 3)``), the one nearest the model (``r (n, M)``), if within ``tau (n,)``."""
+    same = dup.unsqueeze(2) & dup.unsqueeze(1) & (y.unsqueeze(2) == y.unsqueeze(1)).all(-1)  # (n, M, M)
+    M = r.shape[1]
+    idx = torch.arange(M)
+    # j beats i: nearer, or as near with a lower index
+    beats = (r.unsqueeze(1) < r.unsqueeze(2)) | (
+        (r.unsqueeze(1) == r.unsqueeze(2)) & (idx < idx.unsqueeze(1))
+    )
+    beaten = (same & beats & ~torch.eye(M, dtype=torch.bool)).any(2)
+    return dup & ~beaten & (r <= tau.unsqueeze(1))
+
+
+def _robust_pass(p: _IKProblem, sol: _Solutions) -> None:
+    """Frames with a sample fault (:func:`~pipeline.ik.robust.sample_faults`) or a marker
+    beyond the frame's threshold ``tau`` at its solution are solved robustly
+    (:func:`_robust_solve`) from their solution and from the robust closed-form start; the
+    preferred one by truncated cost (:func:`~pipeline.ik.robust.truncated_cost`,
+    :func:`_preferred`) wins, with its rejected markers.  Of markers sharing one position,
+    the one nearest the model is given back to the frame first."""
+    rule = p.rule
+    if rule is None:
+        return
+    rows = p.real_rows
+    rows = rows[sol.status[rows] != Status.TOO_FEW_MARKERS]
+    n_gated = 0
+    for _, idx in p.chunks(rows):
+        fb = p.frame_batch(idx, sol, reject=False)  # every observed sample
+        code = sol.rejected[idx]
+        used = (fb.weights > 0) & (code == Reject.NONE)
+        r = _distances(p, fb, sol.q[idx])
+        tau = frame_threshold(r, used, rule)
+        dup = code == Reject.DUPLICATE
+        back = _duplicate_winners(fb.targets, dup, r, tau) if bool(dup.any()) else torch.zeros_like(dup)
+        used |= back
+        code = torch.where(back, torch.zeros_like(code), code)
+        gate = ((r > tau.unsqueeze(1)) & used).any(1) | (code != Reject.NONE).any(1) | back.any(1)
+        if not bool(gate.any()):
+            continue
+        g = idx[gate]
+        fbg = fb.take(gate)
+        fbg = fbg.replace(weights=fbg.weights * used[gate].to(p.dtype))
+        n_gated += g.numel()
+        tries = [_robust_solve(p, fbg, sol.q[g]), _robust_solve(p, fbg, _cold_start(p, fbg))]
+        usedg = used[gate]
+        dists = [_distances(p, fbg, t.out.q) for t in tries]
+        tau_c = torch.minimum(*[frame_threshold(d, usedg, rule) for d in dists])
+        tcs = [truncated_cost(d, fbg.weights, tau_c) for d in dists]
+        best = _pick(p, tcs, [t.out for t in tries])
+        code_g = code[gate]
+        for h, t in enumerate(tries):
+            pick = best == h
+            if not bool(pick.any()):
+                continue
+            rows_h = g[pick]
+            o = t.out
+            sol.q[rows_h] = o.q[pick]
+            sol.cost[rows_h] = o.cost[pick]
+            sol.iterations[rows_h] += o.iterations[pick]
+            sol.status[rows_h] = o.status[pick]
+            sol.unobservable[rows_h] = sol._unobservable(p, rows_h, o.observable[pick])
+            sol.rejected[rows_h] = torch.where(
+                t.rejected[pick], torch.full_like(code_g[pick], Reject.RESIDUAL), code_g[pick]
+            )
+    if n_gated:
+        log.info(
+            "ik: %d frame(s) with a sample fault or a marker beyond the outlier threshold solved robustly",
+            n_gated,
+        )
+
+
+@dataclass(frozen=True)
+class _SwapTest:
+    """Outcome of exchanging the labels of one pair in n frames: ``found (n,)`` bool, the
+    robust solve with the labels exchanged, its ``source (n, M)`` and sample codes."""
+
+    found: torch.Tensor
+    solve: _Robust
+    source: torch.Tensor
+    codes: torch.Tensor
+    cost: torch.Tensor
+
+
+def _swap_test(
+    p: _IKProblem, sol: _Solutions, rows: torch.Tensor, pr: torch.Tensor, q_extra=None
+) -> _SwapTest:
+    """Exchange the labels of pair ``pr (n, 2)`` in ``rows (n,)`` and solve robustly from the
+    current solution, from the robust closed-form start of the exchanged labels (and from
+    ``q_extra (n, C)``).  Found where the best exchanged solution converged, fits both
+    markers of the pair as inliers (within ``reject_k`` x the frame's median residual) and
+    is preferred (:func:`_preferred`) to the current solution, both judged by the truncated
+    cost of all their markers at one threshold."""
+    rule = p.rule
+    assert rule is not None
+    n = rows.numel()
+    ar = torch.arange(n)
+    a, b = pr[:, 0], pr[:, 1]
+    src = sol.source[rows].long().clone()
+    src[ar, a], src[ar, b] = src[ar, b].clone(), src[ar, a].clone()
+    code = sol.rejected[rows].clone()
+    code[ar, a], code[ar, b] = code[ar, b].clone(), code[ar, a].clone()
+    code = torch.where(code == Reject.RESIDUAL, torch.zeros_like(code), code)
+    fbs = p.frame_batch(rows, sol, reject=False, source=src)
+    fbs = fbs.replace(weights=fbs.weights * (code == Reject.NONE).to(p.dtype))
+    starts = [sol.q[rows], _cold_start(p, fbs)] + ([] if q_extra is None else [q_extra])
+    tries = [_robust_solve(p, fbs, q0) for q0 in starts]
+    # the current labelling and solution, judged on the same footing
+    base = p.frame_batch(rows, sol, reject=False)
+    used_now = (
+        (base.weights > 0) & (sol.rejected[rows] != Reject.FROZEN) & (sol.rejected[rows] != Reject.ORIGIN)
+    )
+    r_now = _distances(p, base, sol.q[rows])
+    inl_now = used_now & (sol.rejected[rows] == Reject.NONE)
+    w_new = fbs.weights
+    tcs, taus = [], []
+    for t in tries:
+        r_new = _distances(p, fbs, t.out.q)
+        tau = torch.minimum(frame_threshold(r_now, inl_now, rule), frame_threshold(r_new, w_new > 0, rule))
+        scale = masked_median(r_new, (w_new > 0) & ~t.rejected).clamp_min(rule.floor)
+        fits = (r_new.gather(1, pr) <= rule.k * scale.unsqueeze(1)).all(1) & ~t.rejected.gather(1, pr).any(1)
+        good = torch.isfinite(t.out.q).all(-1) & fits & (t.out.status == Status.CONVERGED)
+        tc = truncated_cost(r_new, w_new, tau)
+        tcs.append(torch.where(good, tc, torch.full_like(tc, float("inf"))))
+        taus.append(tau)
+    outs = [t.out for t in tries]
+    sel = _pick(p, tcs, outs)
+    tc_b, tau_b = torch.stack(tcs)[sel, ar], torch.stack(taus)[sel, ar]
+    q_b = torch.stack([o.q for o in outs])[sel, ar]
+    out = LMOutput(
+        q=q_b,
+        cost=torch.stack([o.cost for o in outs])[sel, ar],
+        iterations=torch.stack([o.iterations for o in outs])[sel, ar],
+        status=torch.stack([o.status for o in outs])[sel, ar],
+        observable=torch.stack([o.observable for o in outs])[sel, ar],
+    )
+    rej = torch.stack([t.rejected for t in tries])[sel, ar]
+    tc_now = truncated_cost(r_now, base.weights * used_now, tau_b)
+    found = torch.isfinite(tc_b) & _preferred(
+        p, tc_b, q_b, tc_now, sol.q[rows], out.observable & ~sol.unobservable[rows]
+    )
+    return _SwapTest(found, _Robust(out, rej, tau_b), src, code, tc_b)
+
+
+def _swap_candidates(p: _IKProblem, sol: _Solutions, idx: torch.Tensor):
+    """Rows of ``idx`` where exchanging one candidate pair's labels would fit far better at
+    the current solution -> ``(rows (n,), pairs (n, 2))``, the best pair per frame."""
+    rule, pairs = p.rule, p.pairs
+    fb = p.frame_batch(idx, sol, reject=False)
+    code = sol.rejected[idx]
+    used = (fb.weights > 0) & ((code == Reject.NONE) | (code == Reject.RESIDUAL))
+    x = pose(p.cm, sol.q[idx], fb.scale, fb.offsets, fb.drivers).x
+    r = (x - fb.targets).norm(dim=-1)
+    tau = frame_threshold(r, used & (code == Reject.NONE), rule)
+    now, swapped = swap_gain(x, fb.targets, used, pairs, tau)  # (n, P, 2)
+    c0, c1 = (now**2).sum(-1), (swapped**2).sum(-1)
+    hi = p.options.swap_min_mm * 1e-3
+    big = (now > hi).all(-1) & (c1 < 0.25 * c0) & ((now - swapped).sum(-1) > hi)
+    gain = torch.where(big, c0 - c1, torch.zeros_like(c0))
+    best_gain, best = gain.max(1)
+    test = best_gain > 0
+    return idx[test], pairs[best[test]]
+
+
+def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
+    """Label swaps (docs/ik.md "Label swaps"): frames where exchanging the labels of one
+    candidate pair (left / right counterparts, markers of one segment), both above
+    ``swap_min_mm``, would fit far better at the current solution are tested by a robust
+    solve with the labels exchanged (:func:`_swap_test`); a pair found in a trial is then
+    tested in every other frame of that trial where both markers are seen (a swap holds
+    over a stretch of frames, and a frame spoilt by it may not show the pattern).  Found
+    pairs go to ``sol.swapped``; with ``fix_swaps`` the exchanged labels and solution are
+    kept, otherwise the frame is solved without both markers from the exchanged solution
+    (its basin), where that is preferred to the current solution."""
+    if p.rule is None or p.pairs.numel() == 0:
+        return
+    rows = p.real_rows
+    rows = rows[torch.isfinite(sol.q[rows]).all(-1)]
+    tests: list[tuple[torch.Tensor, torch.Tensor, _SwapTest]] = []
+    for _, idx in p.chunks(rows):
+        cr, cp = _swap_candidates(p, sol, idx)
+        if cr.numel():
+            t = _swap_test(p, sol, cr, cp)
+            tests.append((cr, cp, t))
+    # every other frame of a trial where a pair was found
+    for cr, cp, t in list(tests):
+        for key in torch.unique(torch.stack([cr[t.found] // p.F, cp[t.found, 0], cp[t.found, 1]], 1), dim=0):
+            s_, a, b = (int(v) for v in key)
+            trial = _trial_rows(p, s_)
+            seen = p.mask[trial][:, [a, b]].all(1) & torch.isfinite(sol.q[trial]).all(-1)
+            done = torch.zeros(p.B, dtype=torch.bool)
+            for cr2, cp2, t2 in tests:
+                hit = t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)
+                done[cr2[hit]] = True
+            rest = trial[seen & ~done[trial]]
+            if not rest.numel():
+                continue
+            hit_rows = torch.cat(
+                [cr2[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests]
+            )
+            hit_q = torch.cat(
+                [t2.solve.out.q[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests]
+            )
+            near = (rest.unsqueeze(1) - hit_rows.unsqueeze(0)).abs().argmin(1)
+            for _, chunk in p.chunks(rest):
+                sel = torch.searchsorted(rest, chunk)
+                pr = torch.tensor([a, b]).expand(chunk.numel(), 2)
+                tests.append((chunk, pr, _swap_test(p, sol, chunk, pr, q_extra=hit_q[near[sel]])))
+    # one pair per frame: the found exchange with the lowest truncated cost
+    best_tc = torch.full((p.B,), float("inf"), dtype=p.dtype)
+    for cr, _, t in tests:
+        c = torch.where(t.found, t.cost, torch.full_like(t.cost, float("inf")))
+        best_tc[cr] = torch.minimum(best_tc[cr], c)
+    n_found = 0
+    for cr, cp, t in tests:
+        f = t.found & (t.cost <= best_tc[cr])
+        best_tc[cr[f]] = -1.0  # taken: a tie in a later test does not apply twice
+        if not bool(f.any()):
+            continue
+        f_rows, f_pr = cr[f], cp[f]
+        n_found += f_rows.numel()
+        sol.swapped[f_rows, f_pr[:, 0]] = f_pr[:, 1].to(torch.int16)
+        sol.swapped[f_rows, f_pr[:, 1]] = f_pr[:, 0].to(torch.int16)
+        o = t.solve.out
+        if p.options.fix_swaps:
+            _take(p, sol, f_rows, o, f)
+            sol.source[f_rows] = t.source[f].to(torch.int16)
+            sol.relabelled[f_rows] = True
+            sol.rejected[f_rows] = torch.where(
+                t.solve.rejected[f], torch.full_like(t.codes[f], Reject.RESIDUAL), t.codes[f]
+            )
+        else:
+            # the labels as recorded, without the pair, from the exchanged solution's basin
+            code = sol.rejected[f_rows].clone()
+            ar = torch.arange(f_rows.numel())
+            for c in (0, 1):
+                m_ = f_pr[:, c]
+                code[ar, m_] = torch.where(code[ar, m_] == Reject.NONE, Reject.RESIDUAL, code[ar, m_]).to(
+                    code.dtype
+                )
+            fbn = p.frame_batch(f_rows, sol, reject=False)
+            fbn = fbn.replace(weights=fbn.weights * (code == Reject.NONE).to(p.dtype))
+            out = _solve(p, fbn, o.q[f])
+            base = p.frame_batch(f_rows, sol, reject=False)
+            used = base.weights > 0
+            r_cur = _distances(p, base, sol.q[f_rows])
+            r_new = _distances(p, base, out.q)
+            tau = frame_threshold(r_new, code == Reject.NONE, p.rule)
+            better = (out.status == Status.CONVERGED) & _preferred(
+                p,
+                truncated_cost(r_new, base.weights * used, tau),
+                out.q,
+                truncated_cost(r_cur, base.weights * used, tau),
+                sol.q[f_rows],
+                out.observable & ~sol.unobservable[f_rows],
+            )
+            if bool(better.any()):
+                _take(p, sol, f_rows[better], out, better)
+                sol.rejected[f_rows[better]] = code[better]
+    if n_found:
+        log.info(
+            "ik: label swaps found in %d frame(s)%s", n_found, " and fixed" if p.options.fix_swaps else ""
+        )
+
+
+def _take(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, out: LMOutput, pick: torch.Tensor) -> None:
+    """Rows ``rows`` take the solutions ``out[pick]`` (q, cost, status, observability);
+    their iterations add up."""
+    sol.q[rows], sol.cost[rows] = out.q[pick], out.cost[pick]
+    sol.iterations[rows] += out.iterations[pick]
+    sol.status[rows] = out.status[pick]
+    sol.unobservable[rows] = sol._unobservable(p, rows, out.observable[pick])
 
 
 def _warm_pass(p: _IKProblem, sol: _Solutions) -> None:
@@ -439,7 +956,7 @@ def _warm_pass(p: _IKProblem, sol: _Solutions) -> None:
         ok = torch.isfinite(qs).all(-1)
         if bool(ok.any()):
             sel = idx[ok]
-            sol.keep_better(p, sel, _solve(p, p.frame_batch(sel), qs[ok]), flag=True)
+            sol.keep_better(p, sel, _solve(p, p.frame_batch(sel, sol), qs[ok]), flag=True)
 
 
 def _trial_medians(p: _IKProblem, fit: torch.Tensor, solved: torch.Tensor) -> torch.Tensor:
@@ -479,9 +996,107 @@ def _rescue(p: _IKProblem, sol: _Solutions) -> None:
             ok = inside & torch.isfinite(sol.q[nbc]).all(-1) & ~torch.isin(nbc, sus)
             if bool(ok.any()):
                 sel = idx[ok]
-                sol.keep_better(p, sel, _solve(p, p.frame_batch(sel), sol.q[nbc[ok]]), flag=True)
-        fb = p.frame_batch(idx)
+                sol.keep_better(p, sel, _solve(p, p.frame_batch(sel, sol), sol.q[nbc[ok]]), flag=True)
+        fb = p.frame_batch(idx, sol)
         sol.keep_better(p, idx, _solve(p, fb, _zero_start(p, fb)), flag=True)
+
+
+def _trial_rows(p: _IKProblem, s_: int) -> torch.Tensor:
+    """``(n,)`` rows of subject ``s_``'s real frames."""
+    return s_ * p.F + torch.arange(int(p.frames[s_]))
+
+
+def _unwrap_pass(p: _IKProblem, sol: _Solutions, rows_of: list[torch.Tensor]) -> None:
+    """Periodic coordinates moved by whole turns for continuity (the pose is unchanged)."""
+    periodic = periodic_coordinates(p.cm)
+    if not bool(periodic.any()):
+        return
+    inf = torch.tensor(float("inf"), dtype=p.dtype)
+    lo = torch.where(p.cm.coord_clamped, p.lo, -inf)
+    hi = torch.where(p.cm.coord_clamped, p.hi, inf)
+    for rows in rows_of:
+        q = sol.q[rows]
+        qu = unwrap(q, periodic, lo, hi)
+        moved = (qu != q) & torch.isfinite(q)
+        if bool(moved.any()):
+            sol.q[rows] = qu
+            sol.wrapped[rows] |= moved
+
+
+def _spikes(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float) -> torch.Tensor:
+    """``(n,)`` bool: frames of one trial (``rows``) whose free, observable rotational
+    coordinates changed by more than ``thr`` (rad) from the previous solved frame."""
+    q = sol.q[rows]
+    ok = torch.isfinite(q).all(-1)
+    out = torch.zeros(rows.numel(), dtype=torch.bool)
+    idx = torch.nonzero(ok).flatten()
+    if idx.numel() < 2:
+        return out
+    a, b = idx[:-1], idx[1:]
+    cols = p.rotational & p.free[p.subject[rows[0]]]
+    valid = cols & ~sol.unobservable[rows[a]] & ~sol.unobservable[rows[b]]
+    d = torch.where(valid, (q[b] - q[a]).abs(), torch.zeros((), dtype=p.dtype)).amax(-1)
+    out[b] = d > thr
+    return out
+
+
+def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
+    """Wrap-around and flips (docs/ik.md "Flips and wrap-around"): periodic coordinates are
+    unwrapped; then, for up to ``_FLIP_ROUNDS`` rounds, the two frames at every jump above
+    ``flip_deg`` are re-solved from their neighbours' solutions and keep a re-solution that
+    is preferred (:func:`_preferred`: lower cost, or the same minimum in the better branch).
+    Frames changed are marked FLIP_FIXED; frames where a jump stays, FLIP_KEPT."""
+    rows_of = [_trial_rows(p, s_) for s_ in range(p.S) if int(p.frames[s_]) > 1]
+    _unwrap_pass(p, sol, rows_of)
+    thr = math.radians(p.options.flip_deg)
+    fixed = torch.zeros(p.B, dtype=torch.bool)
+    # a trial jumping in many frames is not a sequence with flips (unordered poses, a
+    # frame rate far too low for the motion): left as it is
+    seq = [
+        rows for rows in rows_of if float(_spikes(p, sol, rows, thr).float().mean()) <= _MAX_SPIKE_FRACTION
+    ]
+    for _ in range(_FLIP_ROUNDS):
+        cand = []
+        for rows in seq:
+            sp = torch.nonzero(_spikes(p, sol, rows, thr)).flatten()
+            if sp.numel():
+                cand.append(torch.cat([rows[sp], rows[sp - 1]]))
+        if not cand:
+            break
+        cand_rows = torch.unique(torch.cat(cand))
+        cand_rows = cand_rows[sol.status[cand_rows] != Status.TOO_FEW_MARKERS]
+        changed = False
+        for nb in (cand_rows - 1, cand_rows + 1):
+            inside = (nb >= 0) & (nb < p.B) & (nb // p.F == cand_rows // p.F)
+            inside &= (nb % p.F) < p.frames[(cand_rows // p.F)]
+            nbc = nb.clamp(0, p.B - 1)
+            ok = inside & torch.isfinite(sol.q[nbc]).all(-1)
+            if not bool(ok.any()):
+                continue
+            sel, src = cand_rows[ok], nbc[ok]
+            out = _solve(p, p.frame_batch(sel, sol), sol.q[src])
+            seen = p.rotational & ~sol.unobservable[sel] & ~sol._unobservable(p, sel, out.observable)
+            moved = torch.where(seen, (out.q - sol.q[sel]).abs(), torch.zeros((), dtype=p.dtype))
+            moved = moved.amax(-1) > _SAME_BRANCH_RAD
+            good = (out.status == Status.CONVERGED) & moved
+            good &= _preferred(p, out.cost, out.q, sol.cost[sel], sol.q[sel], seen)
+            if bool(good.any()):
+                rows_g = sel[good]
+                sol.q[rows_g], sol.cost[rows_g] = out.q[good], out.cost[good]
+                sol.iterations[rows_g] += out.iterations[good]
+                sol.status[rows_g] = out.status[good]
+                sol.unobservable[rows_g] = sol._unobservable(p, rows_g, out.observable[good])
+                fixed[rows_g] = True
+                changed = True
+        if not changed:
+            break
+        _unwrap_pass(p, sol, rows_of)
+    sol.flip[fixed] = FLIP_FIXED
+    for rows in rows_of:
+        sp = _spikes(p, sol, rows, thr)
+        sol.flip[rows[sp]] = FLIP_KEPT
+    if bool(fixed.any()):
+        log.info("ik: %d frame(s) re-solved from their neighbours to remove a flip", int(fixed.sum()))
 
 
 # ---------------------------------------------------------------------------------------
@@ -489,23 +1104,46 @@ def _rescue(p: _IKProblem, sol: _Solutions) -> None:
 
 
 def _residuals(p: _IKProblem, sol: _Solutions) -> torch.Tensor:
-    """``(B, M)`` distance model -> observed marker at the solutions (m); NaN where the
-    marker has no weight in that frame or the frame has no solution."""
+    """``(B, M)`` distance model -> observed marker at the solutions (m), through the
+    fallback drivers of inactive coordinates; NaN where the marker has no weight in that
+    frame or the frame has no solution.  Rejected markers keep their distance (how far
+    off they are is what a person checking them needs)."""
     ok = torch.isfinite(sol.q).all(-1)
     resid = torch.full((p.B, p.cm.n_markers), float("nan"), dtype=p.dtype)
     if bool(ok.any()):
         for _, idx in p.chunks(torch.nonzero(ok).flatten()):
-            fb = p.frame_batch(idx)
-            x = fk(p.cm, sol.q[idx], fb.scale, fb.offsets, segments=False).markers
-            d = (x - fb.targets).norm(dim=-1)
+            fb = p.frame_batch(idx, sol, reject=False)
+            d = _distances(p, fb, sol.q[idx])
             resid[idx] = torch.where(fb.weights > 0, d, torch.full_like(d, float("nan")))
     return resid
 
 
-def _frame_errors(resid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """RMS and max ``(B,)`` over the finite entries of ``resid (B, M)`` (NaN if none)."""
+def _driven_values(p: _IKProblem, q: torch.Tensor) -> torch.Tensor:
+    """``q (B, C)`` with every inactive coordinate whose steps a fallback drives set to its
+    driver's value (the value those steps take), so the angles written are the pose fitted.
+
+    A coordinate's first step decides (SIMM finger rules give all its steps one fallback)."""
+    if p.drivers is None:
+        return q
+    own = p.cm.step_coord
+    q = q.view(p.S, p.F, -1).clone()
+    for s_ in range(p.S):
+        seen: set[int] = set()
+        for k in torch.nonzero(own >= 0).flatten().tolist():
+            c, d = int(own[k]), int(p.drivers[s_, k])
+            if c in seen:
+                continue
+            seen.add(c)
+            if d != c:
+                q[s_, :, c] = q[s_, :, d]
+    return q.view(p.B, -1)
+
+
+def _frame_errors(resid: torch.Tensor, rejected: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """RMS and max ``(B,)`` over the finite entries of ``resid (B, M)`` that were not
+    ``rejected (B, M)`` (NaN if none)."""
     B = resid.shape[0]
-    obs = torch.isfinite(resid)
+    obs = torch.isfinite(resid) & (rejected == Reject.NONE)
     nobs = obs.sum(-1)
     r0 = torch.where(obs, resid, torch.zeros_like(resid))
     none = torch.full((B,), float("nan"), dtype=resid.dtype)
@@ -534,7 +1172,7 @@ def _result(p: _IKProblem, sol: _Solutions, resid: torch.Tensor, time, subject_n
     S, F, dt = p.S, p.F, p.dtype
     C, M = p.cm.n_coords, p.cm.n_markers
     m = p.cm.model
-    rms, mx = _frame_errors(resid)
+    rms, mx = _frame_errors(resid, sol.rejected)
     if time is None:
         time = torch.where(
             p.real,
@@ -543,7 +1181,7 @@ def _result(p: _IKProblem, sol: _Solutions, resid: torch.Tensor, time, subject_n
         )
     names = tuple(subject_names) if subject_names is not None else tuple(f"subject{s}" for s in range(S))
     return IKResult(
-        coordinates=sol.q.reshape(S, F, C),
+        coordinates=_driven_values(p, sol.q).reshape(S, F, C),
         residuals=resid.reshape(S, F, M),
         rms=rms.reshape(S, F),
         max_error=mx.reshape(S, F),
@@ -552,6 +1190,11 @@ def _result(p: _IKProblem, sol: _Solutions, resid: torch.Tensor, time, subject_n
         status=sol.status.reshape(S, F),
         unobservable=sol.unobservable.reshape(S, F, C),
         init_disagreement=sol.disagreement.reshape(S, F),
+        rejected=sol.rejected.reshape(S, F, M),
+        swapped=sol.swapped.reshape(S, F, M),
+        source=sol.source.reshape(S, F, M),
+        flip=sol.flip.reshape(S, F),
+        wrapped=sol.wrapped.reshape(S, F, C),
         frames=p.frames,
         time=torch.as_tensor(time, dtype=dt),
         coordinate_names=tuple(c.name for c in m.coordinates),
@@ -608,10 +1251,16 @@ def solve_ik(
         options=options,
     )
     solutions = _cold_pass(problem, progress)
+    if problem.rule is not None:
+        _robust_pass(problem, solutions)
+        if options.detect_swaps:
+            _swap_pass(problem, solutions)
     if options.warm_start:
         _warm_pass(problem, solutions)
     if options.rescue:
         _rescue(problem, solutions)
+    if options.flips:
+        _flip_pass(problem, solutions)
     # frames without enough markers have no solution (the solver returns their start)
     solutions.q[solutions.status == Status.TOO_FEW_MARKERS] = float("nan")
     residuals = _residuals(problem, solutions)

@@ -44,6 +44,7 @@ from ..core.rotations import davenport, kabsch, rotation_matrices
 from ..model.compile import CompiledModel
 from ..model.kinematics import pose
 from ..model.spec import Linear
+from .robust import robust_kabsch
 from .structure import IKStructure
 
 __all__ = ["initial_guess", "ChainInit", "chain_structure", "chain_guess"]
@@ -105,11 +106,15 @@ def initial_guess(
     *,
     chains: bool = True,
     subject_index: torch.Tensor | None = None,
+    outlier_tol: float | None = None,
 ):
     """Start values ``q0 (B, C)`` and ``root_ok (B,)`` (cluster markers sufficed).
 
     With ``chains`` the joints between marker-carrying segments are also started
     in closed form (:func:`chain_guess`); otherwise they start at their defaults.
+    With ``outlier_tol`` (m) every cluster fit leaves out up to two markers that sit
+    further than that from the fit of the others (:func:`~pipeline.ik.robust.robust_kabsch`:
+    one mislabelled pelvis marker must not turn the start upside down).
 
     ``y (B, M, 3)`` observed targets, ``w (B, M)`` weights (0 = missing).  ``scale`` and
     ``offsets`` are per frame, or per subject ``(S, ...)`` with ``subject_index (B,)``.
@@ -131,14 +136,15 @@ def initial_guess(
     s = st.root_segment
     ps0, inv = _zero_pose(cm, q0, scale, offsets, subject_index)
     mk = st.root_markers
-    R_c, t_c, ok = kabsch(cluster_local(ps0, s, mk, inv), y[:, mk], w[:, mk])
+    fit = _fitter(outlier_tol)
+    R_c, t_c, ok = fit(cluster_local(ps0, s, mk, inv), y[:, mk], w[:, mk])
     R_t, p_t = R_c, t_c
     use = ok.clone()
     if not bool(ok.all()):
         # whole-body rigid fallback for the frames whose root cluster failed
         bad = (~ok).nonzero().flatten()
         psd = pose(cm, q[bad], _rows(per_frame(scale), bad), _rows(per_frame(offsets), bad))
-        R_b, t_b, ok_b = kabsch(psd.x, y[bad], w[bad])
+        R_b, t_b, ok_b = kabsch(psd.x, y[bad], w[bad])  # not posed alike: no outlier test
         R_t, p_t = R_t.clone(), p_t.clone()
         Rs, ps_ = psd.frame(s)
         R_t[bad] = R_b @ Rs
@@ -173,12 +179,21 @@ def initial_guess(
     out = torch.where(use.unsqueeze(-1), q1, q)
     if chains:
         ci = chain_structure(cm, st.root_segment)
-        out = chain_guess(cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment, p_t)
+        out = chain_guess(
+            cm, ci, R_t, use, y, w, out, ps0, inv, st.root_segment, p_t, outlier_tol=outlier_tol
+        )
     return out, ok
 
 
 def _rows(t, idx):
     return None if t is None else t[idx]
+
+
+def _fitter(outlier_tol: float | None):
+    """The cluster fit: plain Kabsch, or one that leaves out far markers (``outlier_tol``)."""
+    if outlier_tol is None:
+        return kabsch
+    return lambda P, Y, w: robust_kabsch(P, Y, w, outlier_tol)[:3]
 
 
 # ------------------------------------------------ joints between marker clusters
@@ -319,6 +334,8 @@ def chain_guess(
     inv,
     root_segment: int | None,
     root_p: torch.Tensor | None = None,
+    *,
+    outlier_tol: float | None = None,
 ) -> torch.Tensor:
     """``q (B, C)`` with the chain coordinates filled in (a new tensor).
 
@@ -340,9 +357,10 @@ def chain_guess(
     parent_of = {ch.segment: ch.anchor for ch in ci.chains}
     # per anchor: the cluster and joint-centre points used (model-local, observed, weight)
     points: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+    fit = _fitter(outlier_tol)
     for s, mk in zip(ci.anchors, ci.anchor_markers):  # segment order: parents come first
         local = cluster_local(ps0, s, mk, inv)
-        R, t, ok = kabsch(local, y[:, mk], w[:, mk])
+        R, t, ok = fit(local, y[:, mk], w[:, mk])
         points[s] = (local, y[:, mk], w[:, mk])
         a = parent_of.get(s)
         if a in rots and not bool(ok.all()):
@@ -355,7 +373,7 @@ def chain_guess(
                 [w[:, mk], w[:, mk].amax(1, keepdim=True).clamp_min(1.0) * oka.to(dt).unsqueeze(1)], 1
             )
             points[s] = (P2, Y2, w2)
-            R2, t2, ok2 = kabsch(P2, Y2, w2)
+            R2, t2, ok2 = fit(P2, Y2, w2)
             use = ~ok & ok2 & oka
             R = torch.where(use.view(-1, 1, 1), R2, R)
             t = torch.where(use.unsqueeze(-1), t2, t)
@@ -379,7 +397,7 @@ def chain_guess(
         P3 = torch.cat([P, in_h.unsqueeze(1)], 1)
         Y3 = torch.cat([Y, centre.unsqueeze(1)], 1)
         W3 = torch.cat([W, W.amax(1, keepdim=True).clamp_min(1.0) * oks.to(dt).unsqueeze(1)], 1)
-        R3, t3, ok3 = kabsch(P3, Y3, W3)
+        R3, t3, ok3 = fit(P3, Y3, W3)
         use = need & ok3
         rots[h] = (torch.where(use.view(-1, 1, 1), R3, Rh), torch.where(use.unsqueeze(-1), t3, th), okh | use)
     lo, hi = cm.coord_min.to(dt), cm.coord_max.to(dt)

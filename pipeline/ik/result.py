@@ -23,8 +23,9 @@ class IKResult:
     coordinates : ``(S, F, C)`` radians / metres; NaN for padding frames and frames
         that could not be solved (see ``status``).
     residuals : ``(S, F, M)`` distance model marker -> observed marker (m); NaN where
-        the marker was not observed.
-    rms, max_error : ``(S, F)`` over observed markers (m), unweighted.
+        the marker was not observed (or has weight 0).  Rejected markers keep theirs.
+    rms, max_error : ``(S, F)`` over the observed markers that were not rejected (m),
+        unweighted.
     cost : ``(S, F)`` final objective (weighted, normalised).
     iterations : ``(S, F)`` int32; ``status`` ``(S, F)`` int8, codes of
         :class:`~pipeline.ik.status.Status` (CONVERGED, MAX_ITERATIONS, TOO_FEW_MARKERS;
@@ -35,6 +36,15 @@ class IKResult:
         frame and was held (at its start value) -- never silently frozen.
     init_disagreement : ``(S, F)`` bool: cold (Kabsch) and warm (previous frame)
         starts ended > ``disagreement_deg`` apart (only with ``warm_start``).
+    rejected : ``(S, F, M)`` int8 :class:`~pipeline.ik.robust.Reject` code: why the sample
+        was left out of that frame's solution (0 = used; residual beyond the frame's outlier
+        threshold, frozen, at the lab origin, duplicate of another marker; docs/ik.md).
+    swapped : ``(S, F, M)`` int16: the marker whose label marker m's was found exchanged
+        with in that frame (-1: none); source ``(S, F, M)`` int16: the model marker whose
+        observed data marker m was fitted to (itself, unless ``fix_swaps`` exchanged them).
+    flip : ``(S, F)`` int8: 1 the frame was re-solved from a neighbour to remove a jump of
+        its joint angles, 2 a jump above ``flip_deg`` stays (0 none); wrapped ``(S, F, C)``
+        bool: coordinate moved by whole turns for continuity (same pose).
     frames : ``(S,)`` real frame counts; time : ``(S, F)`` seconds (NaN padding).
     coordinate_names, marker_names, subject_names, rotational (C,) bool.
     """
@@ -48,6 +58,11 @@ class IKResult:
     status: torch.Tensor
     unobservable: torch.Tensor
     init_disagreement: torch.Tensor
+    rejected: torch.Tensor
+    swapped: torch.Tensor
+    source: torch.Tensor
+    flip: torch.Tensor
+    wrapped: torch.Tensor
     frames: torch.Tensor
     time: torch.Tensor
     coordinate_names: tuple[str, ...]

@@ -146,6 +146,8 @@ def test_noise_free_frames_are_recovered(toy):
 
 
 def test_batched_equals_per_subject_and_order_invariant(toy):
+    """Batching never changes a frame; nor does frame order, except through the one stage
+    that reads the trial as a sequence (flips: continuity between frames), off here."""
     q = random_poses(toy, 300, 4, big=False)
     g = torch.Generator().manual_seed(4)
     scale = 1 + 0.1 * torch.randn(3, len(toy.segments), 3, generator=g, dtype=F64)
@@ -158,8 +160,12 @@ def test_batched_equals_per_subject_and_order_invariant(toy):
         ok = torch.isfinite(one.coordinates[0])
         assert torch.allclose(both.coordinates[s][ok], one.coordinates[0][ok], atol=1e-9)
     perm = torch.randperm(300, generator=g)
-    shuffled = solve_ik(toy, y[0, perm], mask[0, perm], scale=scale[0])
-    a, b = shuffled.coordinates[0], both.coordinates[0, perm]
+    seq = IKOptions(flips=False)
+    shuffled = solve_ik(toy, y[0, perm], mask[0, perm], scale=scale[0], options=seq)
+    a, b = (
+        shuffled.coordinates[0],
+        solve_ik(toy, y[0], mask[0], scale=scale[0], options=seq).coordinates[0, perm],
+    )
     ok = torch.isfinite(a)
     assert torch.allclose(a[ok], b[ok], atol=1e-9)
 
