@@ -98,6 +98,9 @@ _MAX_SPIKE_FRACTION = 0.2
 #: LM iterations of one IRLS pass at most: it only has to move the solution away from the
 #: gross errors; the solve after the rejection converges
 _IRLS_ITERATIONS = 10
+#: a clamped coordinate this close to a bound (rad or m) rests on it (the solver's projection
+#: puts it exactly there; 1e-5 rad = 0.0006 deg)
+_AT_BOUND = 1e-5
 #: codes of ``_Solutions.flip`` / ``IKResult.flip``
 FLIP_NONE, FLIP_FIXED, FLIP_KEPT = 0, 1, 2
 
@@ -975,7 +978,8 @@ def _rescue_candidates(p: _IKProblem, sol: _Solutions) -> torch.Tensor:
     fit = torch.sqrt(sol.cost.clamp_min(0))
     solved = (sol.status == Status.CONVERGED) & torch.isfinite(fit)
     thr = p.options.rescue_factor * _trial_medians(p, fit, solved)[p.subject] + p.options.rescue_margin
-    sus = torch.nonzero(solved & (fit > thr) | (sol.status == Status.MAX_ITERATIONS)).flatten()
+    stopped = (sol.status == Status.MAX_ITERATIONS) | (sol.status == Status.STALLED)
+    sus = torch.nonzero(solved & (fit > thr) | stopped).flatten()
     return sus[p.real.reshape(p.B)[sus]]
 
 
@@ -1163,9 +1167,41 @@ def _warnings(p: _IKProblem, sol: _Solutions) -> tuple[str, ...]:
     n_max = int((sol.status == Status.MAX_ITERATIONS).sum())
     if n_max:
         warnings.append(f"{n_max} frame(s) stopped at max_iterations={p.options.max_iterations}")
+    rej = sol.rejected != Reject.NONE
+    if bool(rej.any()):
+        m = p.cm.model
+        worst = torch.argsort(-rej.sum(0), stable=True)[:3].tolist()
+        names = ", ".join(m.markers[k].name for k in worst if bool(rej[:, k].any()))
+        warnings.append(
+            f"{int(rej.sum())} marker sample(s) in {int(rej.any(1).sum())} frame(s) rejected as outliers "
+            f"(most: {names}); see rejected_markers in the per-frame report and the IK events"
+        )
+    n_swap = int((sol.swapped >= 0).any(1).sum())
+    if n_swap:
+        done = "fitted with the labels exchanged" if p.options.fix_swaps else "left out"
+        warnings.append(f"label swaps found in {n_swap} frame(s) ({done}); see the IK events")
+    n_flip = int((sol.flip == FLIP_KEPT).sum())
+    if n_flip:
+        warnings.append(f"joint angles jump by more than {p.options.flip_deg:g} deg in {n_flip} frame(s)")
+    n_stall = int((sol.status == Status.STALLED).sum())
+    if n_stall:
+        warnings.append(
+            f"{n_stall} frame(s) stalled: no step lowered the cost any more before the tolerances "
+            "were met (the last iterate is kept; status 'stalled')"
+        )
     for w_ in warnings:
         log.warning(w_)
     return tuple(warnings)
+
+
+def _at_bound(p: _IKProblem, sol: _Solutions) -> torch.Tensor:
+    """``(B, C)`` int8: -1 / +1 where a free, observable, clamped coordinate of a solved
+    frame lies within ``_AT_BOUND`` of its lower / upper bound."""
+    q = sol.q
+    ok = torch.isfinite(q) & p.free[p.subject] & ~sol.unobservable & p.cm.coord_clamped
+    lo = ok & (q <= p.lo + _AT_BOUND)
+    hi = ok & (q >= p.hi - _AT_BOUND)
+    return hi.to(torch.int8) - lo.to(torch.int8)
 
 
 def _result(p: _IKProblem, sol: _Solutions, resid: torch.Tensor, time, subject_names) -> IKResult:
@@ -1195,6 +1231,7 @@ def _result(p: _IKProblem, sol: _Solutions, resid: torch.Tensor, time, subject_n
         source=sol.source.reshape(S, F, M),
         flip=sol.flip.reshape(S, F),
         wrapped=sol.wrapped.reshape(S, F, C),
+        at_bound=_at_bound(p, sol).reshape(S, F, C),
         frames=p.frames,
         time=torch.as_tensor(time, dtype=dt),
         coordinate_names=tuple(c.name for c in m.coordinates),

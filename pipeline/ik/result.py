@@ -9,9 +9,26 @@ import numpy as np
 import pandas as pd
 import torch
 
+from .events import trial_events
 from .status import SOLVER_OUTCOMES, Status, is_solved, status_labels
 
 __all__ = ["IKResult"]
+
+#: ``IKResult.flip`` codes as the per-frame CSV writes them
+_FLIP_LABELS = {0: "", 1: "fixed", 2: "kept"}
+#: the summary lists coordinates resting on a bound in at least this fraction of the frames
+_MOST = 0.5
+
+
+def _swap_counts(swapped: torch.Tensor, real: torch.Tensor) -> dict[tuple[int, int], int]:
+    """``{(a, b): frames}`` of the label swaps found (a < b) over the real frames."""
+    out: dict[tuple[int, int], int] = {}
+    sw = swapped.long()
+    for f_s, f_f, m in torch.nonzero(sw >= 0).tolist():
+        b = int(sw[f_s, f_f, m])
+        if b > m and bool(real[f_s, f_f]):
+            out[(m, b)] = out.get((m, b), 0) + 1
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,8 +45,8 @@ class IKResult:
         unweighted.
     cost : ``(S, F)`` final objective (weighted, normalised).
     iterations : ``(S, F)`` int32; ``status`` ``(S, F)`` int8, codes of
-        :class:`~pipeline.ik.status.Status` (CONVERGED, MAX_ITERATIONS, TOO_FEW_MARKERS;
-        PADDING after a shorter trial).
+        :class:`~pipeline.ik.status.Status` (CONVERGED, MAX_ITERATIONS, TOO_FEW_MARKERS,
+        STALLED; PADDING after a shorter trial).
     converged : ``(S, F)`` bool; solved ``(S, F)`` bool (converged or stopped at the
         iteration limit: has coordinates).
     unobservable : ``(S, F, C)`` bool: coordinate moved no observed marker in that
@@ -45,6 +62,9 @@ class IKResult:
     flip : ``(S, F)`` int8: 1 the frame was re-solved from a neighbour to remove a jump of
         its joint angles, 2 a jump above ``flip_deg`` stays (0 none); wrapped ``(S, F, C)``
         bool: coordinate moved by whole turns for continuity (same pose).
+    at_bound : ``(S, F, C)`` int8: -1 / +1 an observable clamped coordinate rests on its
+        lower / upper bound in that frame (0 not).
+    events(s): what the robust stages found in row s (:mod:`pipeline.ik.events`).
     frames : ``(S,)`` real frame counts; time : ``(S, F)`` seconds (NaN padding).
     coordinate_names, marker_names, subject_names, rotational (C,) bool.
     """
@@ -63,6 +83,7 @@ class IKResult:
     source: torch.Tensor
     flip: torch.Tensor
     wrapped: torch.Tensor
+    at_bound: torch.Tensor
     frames: torch.Tensor
     time: torch.Tensor
     coordinate_names: tuple[str, ...]
@@ -88,6 +109,12 @@ class IKResult:
         real = self.status != Status.PADDING
         st = {code.label: self.count(code) for code in SOLVER_OUTCOMES}
         rms = self.rms[real & torch.isfinite(self.rms)]
+        rej = (self.rejected != 0) & real.unsqueeze(-1)
+        seen = torch.isfinite(self.residuals) & real.unsqueeze(-1)
+        n_rej, n_seen = rej.sum((0, 1)), seen.sum((0, 1)).clamp_min(1)
+        swapped = (self.swapped >= 0) & real.unsqueeze(-1)
+        solved = self.solved & real
+        bound = ((self.at_bound != 0) & solved.unsqueeze(-1)).sum((0, 1)) / solved.sum().clamp_min(1)
         return {
             "frames": int(real.sum()),
             **st,
@@ -96,7 +123,29 @@ class IKResult:
             "marker_rms_mm_mean": float(rms.mean() * 1e3) if rms.numel() else math.nan,
             "marker_rms_mm_max": float(rms.max() * 1e3) if rms.numel() else math.nan,
             "iterations_mean": float(self.iterations[real].float().mean()) if real.any() else math.nan,
+            "rejected_samples": int(rej.sum()),
+            "frames_with_rejections": int(rej.any(-1).sum()),
+            "rejected_markers": "; ".join(
+                f"{self.marker_names[m]} {100.0 * float(n_rej[m] / n_seen[m]):.1f} %"
+                for m in torch.argsort(-n_rej.to(torch.float64), stable=True).tolist()
+                if int(n_rej[m])
+            ),
+            "label_swap_frames": int(swapped.any(-1).sum()),
+            "label_swaps": "; ".join(
+                f"{self.marker_names[a]}<->{self.marker_names[b]} {k}"
+                for (a, b), k in sorted(_swap_counts(self.swapped, real).items())
+            ),
+            "flip_frames": int(((self.flip != 0) & real).sum()),
+            "coordinates_at_bound": "; ".join(
+                f"{self.coordinate_names[c]} {100.0 * float(bound[c]):.0f} %"
+                for c in torch.nonzero(bound >= _MOST).flatten().tolist()
+            ),
         }
+
+    def events(self, subject: int | str = 0) -> list:
+        """The :class:`~pipeline.ik.events.IKEvent` s of one subject row."""
+        s = self.subject_names.index(subject) if isinstance(subject, str) else int(subject)
+        return trial_events(self, s)
 
     def to_frame(self, subject: int | str = 0, *, degrees: bool = True):
         """pandas DataFrame for one subject: time, coordinates (deg for rotations), rms/max (mm),
@@ -118,6 +167,17 @@ class IKResult:
         df["unobservable"] = [";".join(names[row]) for row in un]
         if bool(self.init_disagreement.any()):
             df["init_disagreement"] = self.init_disagreement[s, :n].cpu().numpy()
+        mk = np.asarray(self.marker_names)
+        rej = self.rejected[s, :n].cpu().numpy() != 0
+        df["rejected"] = rej.sum(1)
+        df["rejected_markers"] = [";".join(mk[row]) for row in rej]
+        sw = self.swapped[s, :n].long().cpu().numpy()
+        df["label_swap"] = [
+            ";".join(f"{mk[a]}<->{mk[b]}" for a, b in enumerate(row.tolist()) if b > a) for row in sw
+        ]
+        df["flip"] = [_FLIP_LABELS[int(v)] for v in self.flip[s, :n].tolist()]
+        ab = self.at_bound[s, :n].cpu().numpy() != 0
+        df["at_bound"] = [";".join(names[row]) for row in ab]
         return df
 
     def marker_frame(self, subject: int | str = 0):

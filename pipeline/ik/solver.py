@@ -58,7 +58,7 @@ class LMOptions:
     lambda0: float = 1e-3
     # damping above this means the step is ~1/lambda of a Gauss-Newton step: no step lowers
     # the cost any more (a frame stuck at a kink or at round-off); the frame stops, status
-    # MAX_ITERATIONS, with its last iterate
+    # STALLED, with its last iterate
     lambda_max: float = 1e16
     observability: float = 1e-9  # m^2 per rad^2 of mean squared marker motion
     rank_tol: float = 1e-10  # normalised pivot / eigenvalue below which a direction is undetermined
@@ -338,7 +338,7 @@ def solve_frames(
         it, conv = _lm_step(cm, st, cols, it, fb, opt)
         done = conv | (it.lam > opt.lambda_max)
         if bool(done.any()):
-            st_done = torch.where(conv[done], Status.CONVERGED, Status.MAX_ITERATIONS).to(STATUS_DTYPE)
+            st_done = torch.where(conv[done], Status.CONVERGED, Status.STALLED).to(STATUS_DTYPE)
             finish(alive[done], it.take(done), st_done)
             k = ~done
             alive = alive[k]

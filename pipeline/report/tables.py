@@ -56,11 +56,19 @@ IK_SUMMARY_COLUMNS = [
     "converged",
     "max_iterations",
     "too_few_markers",
+    "stalled",
     "unobservable_coordinate_frames",
     "init_disagreements",
     "marker_rms_mm_mean",
     "marker_rms_mm_max",
     "iterations_mean",
+    "rejected_samples",
+    "frames_with_rejections",
+    "rejected_markers",
+    "label_swap_frames",
+    "label_swaps",
+    "flip_frames",
+    "coordinates_at_bound",
 ]
 
 

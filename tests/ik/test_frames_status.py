@@ -137,14 +137,16 @@ def test_solver_batched_equals_looped_through_take(toy):
         assert torch.equal(one.observable, whole.observable[part])
 
 
-def test_solver_stops_at_lambda_max_with_max_iterations(toy):
-    """A frame whose damping passes ``lambda_max`` leaves the batch as MAX_ITERATIONS."""
+def test_solver_stops_at_lambda_max_with_stalled(toy):
+    """A frame whose damping passes ``lambda_max`` (no step lowers the cost any more) leaves
+    the batch as STALLED -- its own status, not MAX_ITERATIONS (issue 10, bug b)."""
     cm, fb, q0 = _toy_frames(toy, 30, 22)
     opt = LMOptions(max_iterations=60, xtol=1e-300, ftol=1e-300, mtol=1e-300, gtol=0.0, lambda_max=1e-6)
     out = solve_frames(cm, fb, q0, options=opt)
     solved = out.status != Status.TOO_FEW_MARKERS
-    assert bool((out.status[solved] == Status.MAX_ITERATIONS).all())
+    assert bool((out.status[solved] == Status.STALLED).all())
     assert int(out.iterations[solved].max()) < 60  # stopped by the damping, not the limit
+    assert bool(torch.isfinite(out.q[solved]).all())
 
 
 def _all_statuses(toy):
@@ -163,7 +165,8 @@ def _all_statuses(toy):
 def test_status_codes_round_trip_through_result_tables_and_files(toy, tmp_path):
     r = _all_statuses(toy)
     assert r.status.dtype == STATUS_DTYPE
-    assert {Status(int(v)) for v in r.status.flatten()} == set(Status)  # every code occurs
+    # every code occurs but STALLED (tests/ik/test_ik_bugs.py round-trips that one)
+    assert {Status(int(v)) for v in r.status.flatten()} == set(Status) - {Status.STALLED}
     assert bool((r.status[1, 22:] == Status.PADDING).all())
     # tensor -> labels -> enum
     for s in range(2):
@@ -197,6 +200,7 @@ def test_status_enum_values_are_the_file_contract():
         ("CONVERGED", 0, "converged"),
         ("MAX_ITERATIONS", 1, "max_iterations"),
         ("TOO_FEW_MARKERS", 2, "too_few_markers"),
+        ("STALLED", 3, "stalled"),
         ("PADDING", -1, "padding"),
     ]
     assert Status.NOT_ATTEMPTED is Status.PADDING
