@@ -16,26 +16,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from ..io.ik_files import EVENT_COLUMNS
 from .robust import Reject
 
 __all__ = ["IKEvent", "EVENT_KINDS", "EVENT_COLUMNS", "trial_events", "runs"]
 
 EVENT_KINDS = ("marker_outlier", "label_swap", "flip", "wrap", "coordinate_at_bound")
-#: columns of ``<stem>_ik_events.csv``
-EVENT_COLUMNS = [
-    "trial",
-    "kind",
-    "names",
-    "first_frame",
-    "last_frame",
-    "first_time_s",
-    "last_time_s",
-    "frames",
-    "fraction",
-    "fixed",
-    "detail",
-    "message",
-]
 #: detected stretches of one label swap separated by at most this many frames are one swap
 _SWAP_GAP = 2
 #: flip codes of ``IKResult.flip`` (pipeline.ik.api FLIP_FIXED / FLIP_KEPT)

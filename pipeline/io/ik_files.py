@@ -14,14 +14,30 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from ..core.atomic import atomic_write, atomic_write_text
 from ..core.errors import ConfigError
 from .mot import Motion, write_mot, write_simm_mot, write_sto
 
-__all__ = ["safe_stem", "unique_stems", "write_ik_outputs", "FORMATS"]
+__all__ = ["safe_stem", "unique_stems", "write_ik_outputs", "FORMATS", "EVENT_COLUMNS"]
 
 FORMATS = {"mot": (".mot", write_mot), "sto": (".sto", write_sto), "simm": ("_simm.mot", write_simm_mot)}
+#: columns of ``<stem>_ik_events.csv`` (rows: ``IKEvent.row()``, pipeline/ik/events.py)
+EVENT_COLUMNS = [
+    "trial",
+    "kind",
+    "names",
+    "first_frame",
+    "last_frame",
+    "first_time_s",
+    "last_time_s",
+    "frames",
+    "fraction",
+    "fixed",
+    "detail",
+    "message",
+]
 
 _BAD = re.compile(r"[^A-Za-z0-9._+-]+")
 
@@ -71,7 +87,11 @@ def write_ik_outputs(
     ``stems[s]`` names row s.  Formats: ``mot`` (OpenSim legacy, degrees), ``sto``
     (OpenSim v3), ``simm`` (SIMM motion layout).  With ``reports``, also
     ``<stem>_ik_frames.csv`` (time, per-frame marker RMS/max in mm, iterations,
-    status, unobservable coordinates) and ``<stem>_marker_errors.csv`` (mm).
+    status, unobservable coordinates, rejected markers, label swaps, flips, coordinates at
+    a bound) and ``<stem>_marker_errors.csv`` (mm; rejected markers keep their distance).
+    Always ``<stem>_ik_events.csv``: what the robust stages found (rejected markers, label
+    swaps, flips, unwrapped coordinates, coordinates resting on a bound; one row each,
+    :mod:`pipeline.ik.events`) -- the QC reads it, so it is written even without reports.
     Frames that could not be solved are written as NaN (never dropped silently).
     """
     bad = [f for f in formats if f not in FORMATS]
@@ -97,4 +117,8 @@ def write_ik_outputs(
             err = result.residuals[s, :n].double().cpu().numpy() * 1e3
             _numeric_csv(p, ["time", *result.marker_names], np.column_stack([t, err]), "%.4f")
             written.append(p)
+        p = out / f"{stem}_ik_events.csv"
+        events = pd.DataFrame([e.row() for e in result.events(s)], columns=EVENT_COLUMNS)
+        atomic_write(p, lambda tmp, df=events: df.to_csv(tmp, index=False, float_format="%.6g"))
+        written.append(p)
     return written
