@@ -33,7 +33,7 @@ import torch
 from ..core.atomic import atomic_write_text, staging_folder
 from ..core.config import Config, config_from_dict, load_config
 from ..core.errors import PipelineError, SolverError
-from ..ik.api import IKOptions
+from ..ik.options import IKOptions
 from ..ik.session import solve_motions
 from ..ik.status import Status, is_solved
 from ..io.batch import build_batch
@@ -94,6 +94,7 @@ class Outcome:
     trials: int = 0
     warnings: list[str] = field(default_factory=list)
     error: dict | None = None
+    lab_frame: dict | None = None  # the session's vertical rotation (LabFrame.to_dict())
 
 
 def error_record(stage: str, e: BaseException) -> dict:
@@ -127,12 +128,6 @@ def error_text(name: str, folder: Path, err: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ik_options(run: RunOptions) -> IKOptions:
-    """The :class:`~pipeline.ik.IKOptions` the ``[run]`` settings ask for (kept out of
-    :mod:`.options` so that declaring the config sections does not import the solver)."""
-    return IKOptions(dtype=run.ik_dtype, warm_start=run.warm_start, max_iterations=run.ik_max_iterations)
-
-
 @lru_cache(maxsize=4)
 def _model(spec: str):
     return load_model(spec)
@@ -148,6 +143,7 @@ class _Batch:
         self.cfg = ctx.config()
         self.run = RunOptions.from_config(self.cfg)
         self.static_options = dataclasses.replace(StaticOptions.from_config(self.cfg), on_error="exclude")
+        self.ik_options = IKOptions.from_config(self.cfg)
         self.items = list(items)
         self.progress = progress
         self.outcomes: dict[str, Outcome] = {}
@@ -189,6 +185,7 @@ class _Batch:
                 self.fail(it, "discover", it.found.error)
                 continue
             t0 = time.perf_counter()
+            assert it.found.session is not None  # no error: assembled
             try:
                 ls = load_session(it.found.session, self.cfg)
             except Exception as e:  # noqa: BLE001 - one bad session never stops the run
@@ -220,7 +217,7 @@ class _Batch:
                     self.progress(d - last.get(t, 0))
                     last[t] = d
 
-            results = solve_motions(scaled, batch, options=ik_options(self.run), progress=on_frames)
+            results = solve_motions(scaled, batch, options=self.ik_options, progress=on_frames)
             t2 = time.perf_counter()
         except Exception as e:  # noqa: BLE001 - isolate the bad session
             if len(group) > 1:
@@ -247,6 +244,7 @@ class _Batch:
             self.write(it, batch, scaled, results, s, frames[s], timings)
 
     def write(self, it: WorkItem, batch, scaled, results, s: int, frames: int, timings: dict) -> None:
+        assert it.found.session is not None  # only assembled sessions get this far
         staged = self.stage(it.name)
         o = Outcome(
             it.name,
@@ -255,6 +253,7 @@ class _Batch:
             subject=it.found.session.subject,
             frames=frames,
             trials=int(batch.n_motions[s]),
+            lab_frame=batch.lab_frames[s].to_dict() if batch.lab_frames else None,
         )
         warns = list(batch.warnings[s]) + list(scaled.warnings[s])
         t0 = time.perf_counter()

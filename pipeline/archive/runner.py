@@ -138,7 +138,8 @@ def plan_archive(
     retry_failed: bool = False,
 ) -> tuple[list[WorkItem], list[WorkItem]]:
     """``(to_process, skipped)`` work items, both in discovery order."""
-    todo, skip = [], []
+    todo: list[WorkItem] = []
+    skip: list[WorkItem] = []
     for f in found:
         inputs = tuple(file_entry(p, content=options.fingerprint == "sha256") for p in f.input_files())
         fp = fingerprint(list(inputs), cfg_hash, model_hash, __version__)
@@ -169,6 +170,7 @@ def _record(item: WorkItem, o: Outcome, run_id: str, status: str | None = None) 
         "warnings": len(o.warnings),
         "warning_list": o.warnings[:_MAX_WARNINGS],
         "error": o.error,
+        "lab_frame": o.lab_frame,
         "run_id": run_id,
         "time": _now(),
     }
@@ -410,6 +412,7 @@ class _Commit:
                 len(o.warnings),
             )
         else:
+            assert o.error is not None  # a failed outcome carries its error
             _LOG.info("%s: FAILED at %s: %s", item.name, o.error["stage"], o.error["message"])
         if self.progress is not None:
             self.progress.session_finished(o.status != "done")

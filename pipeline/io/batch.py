@@ -35,6 +35,7 @@ from ..core.errors import SessionError
 from ..core.matching import ModelMarker, match_markers
 from ..core.names import NameIndex
 from ..core.vocabulary import ComponentStatus, Vocabulary, normalize_name
+from .lab_frame import LabFrame
 from .personal import Personal
 from .session import SESSION_FILE, LoadedSession, Session, load_session
 from .trial import Trial
@@ -96,14 +97,16 @@ class TrialBatch:
         if not bool(self.present[s]):
             return None
         f = int(self.n_frames[s])
+        path, names = self.paths[s], self.source_names[s]
+        assert path is not None and names is not None  # a present subject has both
         return SubjectTrial(
             self.subjects[s],
-            self.paths[s],
+            path,
             self.positions[s, :f].numpy(),
             self.mask[s, :f].numpy(),
             float(self.rates[s]),
             int(self.first_frames[s]),
-            self.source_names[s],
+            names,
         )
 
 
@@ -121,7 +124,12 @@ class SessionBatch:
     vocabularies: tuple[Vocabulary, ...]
     sessions: tuple[Session, ...]
     warnings: tuple[tuple[str, ...], ...]
-    lab_rotations: tuple[np.ndarray, ...] = ()  # per subject (3, 3): lab -> model-aligned frame
+    lab_frames: tuple[LabFrame, ...] = ()  # per subject: the vertical rotation (lab -> model frame)
+
+    @property
+    def lab_rotations(self) -> tuple[np.ndarray, ...]:
+        """Per subject ``(3, 3)`` lab -> model frame (``lab_frames[s].rotation``)."""
+        return tuple(f.rotation for f in self.lab_frames)
 
     @property
     def n_subjects(self) -> int:
@@ -225,6 +233,7 @@ def _fill(
         if t is None:
             names.append(None)
             continue
+        assert lab is not None  # every trial has its labels
         sel = np.array([i for i, x in enumerate(lab) if x is not None], dtype=np.int64)
         cols = np.array([index[x] for x in lab if x is not None], dtype=np.int64)
         m = t.mask[:, sel]  # (F_s, M')
@@ -301,7 +310,7 @@ def build_batch(
         tuple(x.vocabulary for x in loaded),
         tuple(x.session for x in loaded),
         tuple(tuple(w) for w in warn),
-        tuple(getattr(x, "lab_rotation", np.eye(3)) for x in loaded),
+        tuple(x.lab_frame for x in loaded),
     )
 
 

@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.config import Config, Key, load_config, register_section
+from ..core.config import Config, load_config
 from ..core.errors import ConfigError, SessionError
-from ..core.vocabulary import Vocabulary, check_unique_keywords, default_vocabulary
+from ..core.vocabulary import Vocabulary, check_unique_keywords, vocabulary_for
 from .import_variables import FILE_NAME as IMPORT_VARIABLES
 from .import_variables import find_file, read_import_variables
-from .lab_frame import VERTICAL_CHOICES, detect_vertical, rotate_trial, rotation_to_y_up
+from .lab_frame import LabFrame, align_vertical
 from .personal import Personal, merge_personal, personal_from_processing, personal_from_vsk, read_personal
 from .readers import read_trial
 from .trial import Trial
@@ -42,50 +42,6 @@ __all__ = ["Session", "LoadedSession", "discover_session", "load_session", "SESS
 _LOG = logging.getLogger(__name__)
 SESSION_FILE = "session.toml"
 PERSONAL_FILE = "personal.dat"
-_PERSONAL_SOURCES = ("personal.dat", "vsk", "c3d")
-
-
-def _nonempty(v) -> str | None:
-    return None if v and all(x.strip() for x in v) else "must be a non-empty list of non-empty strings"
-
-
-def _extensions(v) -> str | None:
-    return (
-        None
-        if v and all(x.startswith(".") and len(x) > 1 for x in v)
-        else "must be a non-empty list like ['.trc', '.c3d']"
-    )
-
-
-def _unique(v) -> str | None:
-    return None if len(set(v)) == len(v) else "lists a source twice"
-
-
-register_section(
-    "session",
-    {
-        "static_patterns": Key(
-            "list[str]", "case-insensitive substrings of the static trial's file stem", check=_nonempty
-        ),
-        "extensions": Key(
-            "list[str]", "trial file extensions, e.g. ['.trc', '.trb', '.c3d']", check=_extensions
-        ),
-        "resources": Key("path", "folder searched for importVariables.txt after the session folder"),
-        "personal_precedence": Key(
-            "list[str]", "order of personal-data sources", choices=_PERSONAL_SOURCES, check=_unique
-        ),
-        "keep_unknown_markers": Key("bool", "keep markers without a keyword in the batch"),
-        "dtype": Key("str", "dtype of batch tensors", choices=("float64", "float32")),
-        "vertical": Key(
-            "str",
-            "lab up axis: auto (from the static), none, or +x/-x/+y/-y/+z/-z; "
-            "trials are rotated so up is the models' +Y",
-            choices=VERTICAL_CHOICES,
-        ),
-    },
-    doc="how session folders are read",
-)
-
 _SESSION_KEYS = {
     "static": str,
     "motions": list,
@@ -122,7 +78,12 @@ class LoadedSession:
     motions: tuple[Trial, ...]
     personal: Personal
     warnings: tuple[str, ...] = ()
-    lab_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # lab -> model-aligned
+    lab_frame: LabFrame = field(default_factory=LabFrame)  # the vertical rotation (lab -> model)
+
+    @property
+    def lab_rotation(self) -> np.ndarray:
+        """``(3, 3)`` lab -> model frame (``lab_frame.rotation``)."""
+        return self.lab_frame.rotation
 
 
 def _read_settings(path: Path) -> dict:
@@ -276,7 +237,7 @@ def load_session(
     """
     cfg = _config(config)
     s = session if isinstance(session, Session) else discover_session(session, cfg)
-    vocab = vocabulary or default_vocabulary()
+    vocab = vocabulary or vocabulary_for(cfg["session"].get("vocabulary"))
     warnings = list(s.warnings)
     if s.import_variables is not None:
         iv = read_import_variables(s.import_variables, vocabulary=vocab)
@@ -286,7 +247,9 @@ def load_session(
     motions = tuple(_read(p, vocab) for p in s.motions)
     for t in (static,) + motions:
         warnings += [f"{t.path.name}: {w}" for w in t.warnings]
-    static, motions, R = _align_vertical(static, motions, cfg["session"].get("vertical", "auto"), warnings)
+    # names that stand for a nearby landmark (toe tip for the 2nd metatarsal head, ...)
+    warnings += [f"{static.path.name}: {w}" for w in vocab.approximations(static.names)]
+    static, motions, frame = align_vertical(static, motions, cfg["session"].get("vertical", "auto"), warnings)
     found: dict[str, Personal] = {}
     if s.personal is not None:
         found["personal.dat"] = read_personal(s.personal)
@@ -297,23 +260,4 @@ def load_session(
         found["c3d"] = personal_from_processing(processing, path=static.path)
     personal = merge_personal([found[k] for k in cfg["session"]["personal_precedence"] if k in found])
     warnings += personal.warnings
-    return LoadedSession(s, vocab, static, motions, personal, tuple(warnings), R)
-
-
-def _align_vertical(static: Trial, motions, choice: str, warnings: list[str]):
-    """Rotate every trial of the session so the lab's up axis becomes +Y (lab_frame.py)."""
-    if choice == "none":
-        return static, motions, np.eye(3)
-    if choice == "auto":
-        axis, why = detect_vertical(static)
-        if axis is None:
-            warnings.append(
-                f"{static.path.name}: {why}; lab frame kept as is (set [session] vertical to be explicit)"
-            )
-            return static, motions, np.eye(3)
-    else:
-        axis, why = choice, f"vertical {choice} from the configuration"
-    R = rotation_to_y_up(axis)
-    if axis != "+y":
-        warnings.append(f"{static.path.name}: {why}; trials rotated so that up is +Y")
-    return rotate_trial(static, R), tuple(rotate_trial(t, R) for t in motions), R
+    return LoadedSession(s, vocab, static, motions, personal, tuple(warnings), frame)

@@ -12,6 +12,8 @@ Two layouts are read (notes/FORMATS.md §5; docs/osim.md):
   frame) and ``location``/``orientation`` (child-side frame).
 
 Frame orientations are body-fixed X-Y-Z Euler angles (:meth:`Frame.from_xyz_euler`).
+CoordinateCouplerConstraints of one independent coordinate are read as coupled
+coordinates (:func:`_apply_couplers`); other constraints are listed in one warning.
 Joints, functions, coordinates and markers are read element by element in
 :mod:`.osim_elements` (a CustomJoint's SpatialTransform becomes the step sequence
 ``[t1, t2, t3, r1, r2, r3]``); OpenSim files are in radians and metres already,
@@ -28,8 +30,24 @@ import numpy as np
 
 from ..core.errors import ModelError, PipelineError
 from ..core.xml_lines import El, XmlReader, parse_xml
-from .osim_elements import _check_reverse, _coordinate, _markers, _transforms
-from .spec import Frame, Joint, Marker, Model, Segment, check_model, order_joints
+from .functions import compose as compose_functions
+from .osim_elements import Coupler, _check_reverse, _constraints, _coordinate, _markers, _transforms
+from .spec import (
+    Composed,
+    Constant,
+    Coordinate,
+    Frame,
+    Function,
+    Joint,
+    Linear,
+    Marker,
+    Model,
+    Segment,
+    Transform,
+    check_model,
+    order_joints,
+    scale_function,
+)
 
 __all__ = ["load_osim", "load_marker_set", "attach_marker_set", "compose"]
 
@@ -66,6 +84,7 @@ def load_osim(path: str | Path, *, marker_set: str | Path | None = None) -> Mode
         )
     version = _version(rd, root)
     mel = root.find("Model")
+    assert mel is not None  # checked above
     try:
         if version >= 40000:
             parts = _Layout40(rd, mel).read()
@@ -165,12 +184,7 @@ def _assemble(rd, mel, version, segments, joints, coords, markers, line_of) -> M
                 marker=m.name,
                 fix="attach it to a body of the model",
             )
-    cs = mel.find("ConstraintSet")
-    if cs is not None and cs.find("objects") is not None and cs.find("objects").children:
-        rd.warn(
-            f"{len(cs.find('objects').children)} constraint(s) ignored: the pipeline "
-            "models kinematic trees only"
-        )
+    joints, coords, coupled = _apply_couplers(rd, mel, joints, coords)
     try:
         ordered = order_joints(joints, segments[0].name, source=rd.path)
         model = Model(
@@ -180,7 +194,12 @@ def _assemble(rd, mel, version, segments, joints, coords, markers, line_of) -> M
             tuple(coords),
             tuple(markers),
             source=rd.path,
-            metadata={"format": "osim", "document_version": version, "warnings": tuple(rd.warnings)},
+            metadata={
+                "format": "osim",
+                "document_version": version,
+                "warnings": tuple(rd.warnings),
+                **({"coupled_coordinates": coupled} if coupled else {}),
+            },
         )
         check_model(model)
     except PipelineError:
@@ -190,6 +209,99 @@ def _assemble(rd, mel, version, segments, joints, coords, markers, line_of) -> M
     for w in rd.warnings:
         log.warning("%s: %s", rd.path, w)
     return model
+
+
+def _apply_couplers(rd: XmlReader, mel: El, joints: list[Joint], coords: list[Coordinate]):
+    """Read CoordinateCouplerConstraints of one independent coordinate as coupled coordinates.
+
+    ``dependent = scale * f(independent)``: every step the dependent coordinate drives
+    becomes ``step_function o (scale * f)`` of the independent one (chains of couplers
+    compose), and the dependent leaves the coordinate list, so it is no IK unknown.
+    Disabled constraints are ignored, as OpenSim does.  Couplers of several independent
+    coordinates and every other constraint type are not enforced: one warning lists them.
+    Returns ``(joints, coordinates, {dependent: {"independent": .., "constraint": ..}})``.
+    """
+    couplers, others = _constraints(rd, mel)
+    names = {c.name for c in coords}
+
+    def fail(cp: Coupler, msg: str, fix: str) -> ModelError:
+        return ModelError(
+            f"CoordinateCouplerConstraint {cp.name!r}: {msg}", path=rd.path, line=cp.line, fix=fix
+        )
+
+    drive: dict[str, tuple[str, Function, Coupler]] = {}
+    several: list[Coupler] = []
+    for cp in couplers:
+        for n in (cp.dependent, *cp.independent):
+            if n not in names:
+                raise fail(cp, f"unknown coordinate {n!r}", "name coordinates defined by the model's joints")
+        if not cp.enforced:
+            log.info("%s: constraint %r is disabled in the file; ignored (as OpenSim does)", rd.path, cp.name)
+            continue
+        if len(cp.independent) != 1:
+            several.append(cp)
+            continue
+        if cp.dependent == cp.independent[0]:
+            raise fail(cp, f"{cp.dependent!r} depends on itself", "couple two different coordinates")
+        if cp.dependent in drive:
+            raise fail(
+                cp,
+                f"{cp.dependent!r} is already the dependent of {drive[cp.dependent][2].name!r}",
+                "keep one coupler per dependent coordinate",
+            )
+        assert cp.function is not None  # read for one independent coordinate
+        drive[cp.dependent] = (cp.independent[0], scale_function(cp.function, y=cp.scale), cp)
+    for cp in several:  # a dependent we cannot drive stays free; it must not also be driven
+        drive.pop(cp.dependent, None)
+
+    resolved: dict[str, tuple[str, Function]] = {}
+
+    def root(dep: str, seen: tuple[str, ...]) -> tuple[str, Function]:
+        ind, g, cp = drive[dep]
+        if ind not in drive:
+            return ind, g
+        if ind in seen:
+            raise fail(cp, f"couplers form a cycle {' -> '.join((*seen, ind))}", "break the cycle")
+        r_ind, r_g = root(ind, (*seen, ind))
+        return r_ind, compose_functions(g, r_g)
+
+    for dep in drive:
+        resolved[dep] = root(dep, (dep,))
+    new_joints = []
+    for j in joints:
+        steps = []
+        for t in j.transforms:
+            if t.coordinate in resolved:
+                ind, g = resolved[t.coordinate]
+                f = compose_functions(t.function, g)
+                if t.kind == "translation" and isinstance(f, Linear) and f.is_identity:
+                    # OpenSim scales the coupler of a translational dependent (Coordinate-
+                    # CouplerConstraint::scale): keep the step a non-DOF so scaling agrees
+                    f = Composed((Linear(), Linear()))
+                t = Transform(t.kind, t.axis, f, None if isinstance(f, Constant) else ind, t.fallbacks)
+            steps.append(t)
+        new_joints.append(replace(j, transforms=tuple(steps)))
+    items = [
+        f"CoordinateCouplerConstraint {cp.name!r} (line {cp.line}) has {len(cp.independent)} independent "
+        f"coordinates {list(cp.independent)}: {cp.dependent!r} is solved as a free coordinate"
+        for cp in several
+    ] + [f"{tag} {name!r} (line {line})" for tag, name, line in others]
+    if items:
+        rd.warn(
+            f"{len(items)} constraint(s) not enforced -- the pipeline's kinematics is a tree, so the "
+            "coordinates they would tie are solved as free coordinates: "
+            + "; ".join(items)
+            + (
+                f" ({len(resolved)} coupler(s) of one coordinate are read as coupled coordinates)"
+                if resolved
+                else ""
+            )
+        )
+    kept = [c for c in coords if c.name not in resolved]
+    coupled = {
+        dep: {"independent": ind, "constraint": drive[dep][2].name} for dep, (ind, _) in resolved.items()
+    }
+    return new_joints, kept, coupled
 
 
 # ----------------------------------------------------------------------- 4.0 layout
@@ -267,7 +379,8 @@ class _Layout40:
                 rd, ms, lambda t, el: self.resolve(t, "/markerset/" + el.attrib.get("name", ""), el)
             ):
                 markers.append(m)
-            for m in ms.find("objects").children if ms.find("objects") is not None else []:
+            objs = ms.find("objects")
+            for m in objs.children if objs is not None else []:
                 line_of["marker:" + m.attrib.get("name", "")] = m.line
         return segments, joints, coords, markers, line_of
 
@@ -280,7 +393,7 @@ class _Layout2x:
     def read(self):
         rd = self.rd
         bodies = rd.child(rd.child(self.mel, "BodySet"), "objects").findall("Body")
-        roots = [b for b in bodies if not (b.find("Joint") is not None and b.find("Joint").children)]
+        roots = [b for b in bodies if not ((je := b.find("Joint")) is not None and je.children)]
         if len(roots) != 1:
             raise rd.fail(
                 self.mel.find("BodySet"),
@@ -296,7 +409,9 @@ class _Layout2x:
                 continue
             child = b.attrib.get("name", "")
             segments.append(Segment(child, mass=rd.number(b, "mass", 0.0)))
-            jel = b.find("Joint").children[0]
+            joint_el = b.find("Joint")
+            assert joint_el is not None  # only the root body has no joint
+            jel = joint_el.children[0]
             name = jel.attrib.get("name", "")
             _check_reverse(rd, jel, name)
             cset = jel.find("CoordinateSet")
@@ -315,6 +430,7 @@ class _Layout2x:
         ms = self.mel.find("MarkerSet")
         if ms is not None:
             markers = list(_markers(rd, ms, lambda t, el: (t, Frame())))
-            for m in ms.find("objects").children if ms.find("objects") is not None else []:
+            objs = ms.find("objects")
+            for m in objs.children if objs is not None else []:
                 line_of["marker:" + m.attrib.get("name", "")] = m.line
         return segments, joints, coords, markers, line_of

@@ -29,10 +29,17 @@ Layout (every key is checked; unknown keys are errors)::
     requires = "RF2M1 & (RF2M2 | RF2M3)"   # optional: keywords that switch it on
 
     [functions.knee_tx_r]         # named coupling functions
-    type = "spline"               # spline | linear | piecewise_linear | constant
+    type = "spline"               # spline | linear | piecewise_linear | constant | ... (below)
     x = [0, 30, 60, 90, 120]      # knots; x in the coordinate's unit
     y = [...]                     # y in the transform's unit (deg/rad or m)
     # linear: slope = .., intercept = ..;  constant: value = ..
+    # OpenSim's other types (semantics in docs/osim.md), in the same units:
+    #   piecewise_constant: x, y;  polynomial: coefficients (highest power first);
+    #   step: start, end, start_value, end_value;  sine: amplitude, omega, phase, offset;
+    #   gcv_spline: degree, x, y, error_variance, scale;  expression: expression, variable;
+    #   composed: stages = [{...}, {...}] applied in order -- the first takes the
+    #   coordinate in file units, the last returns file units, values in between are
+    #   in radians / metres
 
     [[joints]]
     name = "knee_r"
@@ -64,33 +71,55 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
+from collections.abc import Set as AbstractSet
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from ..core.errors import MarkerSetError, ModelError
 from ..core.marker_expr import parse_expression
 from .spec import (
+    Composed,
     Constant,
     Coordinate,
+    Expression,
     Frame,
     Function,
+    GCVSpline,
     Joint,
     Linear,
     Marker,
     Model,
+    PiecewiseConstant,
     PiecewiseLinear,
+    Polynomial,
     ScaleGroup,
     Segment,
+    Sine,
     Spline,
+    Step,
     Transform,
     check_model,
     order_joints,
+    scale_function,
 )
 
 __all__ = ["load_toml_model", "model_from_dict"]
 
 _TOP = {"model", "scale_groups", "segments", "coordinates", "functions", "joints", "markers"}
 _MODEL = {"name", "angle_unit", "description", "root", "metadata"}
+_FUNCTION_TYPES = (
+    "spline",
+    "linear",
+    "piecewise_linear",
+    "constant",
+    "piecewise_constant",
+    "polynomial",
+    "step",
+    "sine",
+    "gcv_spline",
+    "expression",
+    "composed",
+)
 _SEG = {"name", "scale_group", "component", "mass"}
 _COORD = {"name", "kind", "default", "range", "clamped", "locked", "component", "requires"}
 _JOINT = {"name", "parent", "child", "parent_frame", "child_frame", "transforms"}
@@ -107,7 +136,11 @@ class _Ctx:
         return ModelError(f"{where}: {msg}", path=self.source, fix=fix)
 
     def keys(
-        self, where: str, table: Mapping[str, Any], allowed: set[str], required: set[str] = frozenset()
+        self,
+        where: str,
+        table: Mapping[str, Any],
+        allowed: set[str],
+        required: AbstractSet[str] = frozenset(),
     ) -> None:
         if not isinstance(table, Mapping):
             raise self.fail(where, f"expected a table, got {type(table).__name__}")
@@ -135,6 +168,10 @@ class _Ctx:
             raise self.fail(where, f"expected true or false, got {v!r}")
         return v
 
+    @overload
+    def string(self, where: str, v: Any) -> str: ...
+    @overload
+    def string(self, where: str, v: Any, *, optional: bool) -> str | None: ...
     def string(self, where: str, v: Any, *, optional: bool = False) -> str | None:
         if v is None and optional:
             return None
@@ -145,7 +182,7 @@ class _Ctx:
     def strings(self, where: str, v: Any) -> tuple[str, ...]:
         if not isinstance(v, (list, tuple)):
             raise self.fail(where, f"expected a list of names, got {v!r}")
-        return tuple(self.string(where, x) for x in v)  # type: ignore[misc]
+        return tuple(self.string(where, x) for x in v)
 
     def tables(self, where: str, v: Any) -> list:
         if not isinstance(v, list) or not all(isinstance(x, Mapping) for x in v):
@@ -200,7 +237,7 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
         size = cx.vec(f"[scale_groups.{gname}].reference_size", g["reference_size"])
         if min(size) <= 0:
             raise cx.fail(f"[scale_groups.{gname}]", "reference sizes must be > 0")
-        groups.append(ScaleGroup(gname, size))  # type: ignore[arg-type]
+        groups.append(ScaleGroup(gname, size))
 
     segments = [Segment(root)]
     for i, s in enumerate(cx.tables("segments", data["segments"])):
@@ -284,11 +321,61 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
                 xs = tuple(v * x_unit for v in cx.nums(where + ".x", spec["x"]))
                 ys = tuple(v * y_unit for v in cx.nums(where + ".y", spec["y"]))
                 return (Spline if t == "spline" else PiecewiseLinear)(xs, ys)
+            raw = other_function(where, spec, t)
+            if raw is not None:
+                return scale_function(raw, x=x_unit, y=y_unit)
         except ValueError as e:
             raise cx.fail(where, str(e)) from None
-        raise cx.fail(
-            where, f"unknown function type {t!r}", fix="use spline, linear, piecewise_linear or constant"
-        )
+        raise cx.fail(where, f"unknown function type {t!r}", fix=f"use one of {', '.join(_FUNCTION_TYPES)}")
+
+    def other_function(where: str, spec: Mapping, t: str) -> Function | None:
+        """OpenSim's other function types, as written (no unit conversion)."""
+        if t == "piecewise_constant":
+            cx.keys(where, spec, {"type", "x", "y"}, {"x", "y"})
+            return PiecewiseConstant(cx.nums(where + ".x", spec["x"]), cx.nums(where + ".y", spec["y"]))
+        if t == "polynomial":
+            cx.keys(where, spec, {"type", "coefficients"}, {"coefficients"})
+            return Polynomial(cx.nums(where + ".coefficients", spec["coefficients"]))
+        if t == "step":
+            cx.keys(where, spec, {"type", "start", "end", "start_value", "end_value"}, {"start", "end"})
+            vals = {k: cx.num(f"{where}.{k}", v) for k, v in spec.items() if k != "type"}
+            return Step(**vals)
+        if t == "sine":
+            cx.keys(where, spec, {"type", "amplitude", "omega", "phase", "offset"})
+            return Sine(**{k: cx.num(f"{where}.{k}", v) for k, v in spec.items() if k != "type"})
+        if t == "gcv_spline":
+            cx.keys(
+                where, spec, {"type", "degree", "x", "y", "error_variance", "scale"}, {"degree", "x", "y"}
+            )
+            deg = spec["degree"]
+            if not isinstance(deg, int) or isinstance(deg, bool):
+                raise cx.fail(where + ".degree", "expected an odd integer")
+            return GCVSpline(
+                deg,
+                cx.nums(where + ".x", spec["x"]),
+                cx.nums(where + ".y", spec["y"]),
+                cx.num(where + ".error_variance", spec.get("error_variance", 0.0)),
+                cx.num(where + ".scale", spec.get("scale", 1.0)),
+            )
+        if t == "expression":
+            cx.keys(where, spec, {"type", "expression", "variable"}, {"expression"})
+            return Expression(
+                cx.string(where + ".expression", spec["expression"]),
+                cx.string(where + ".variable", spec.get("variable", "x")),
+            )
+        if t == "composed":
+            cx.keys(where, spec, {"type", "stages"}, {"stages"})
+            stages = spec["stages"]
+            if not isinstance(stages, list) or len(stages) < 2:
+                raise cx.fail(where + ".stages", "expected a list of >= 2 function tables")
+            out = []
+            for i, st in enumerate(stages):
+                w = f"{where}.stages[{i}]"
+                if not isinstance(st, Mapping) or st.get("type") in (None, "composed"):
+                    raise cx.fail(w, "expected a function table (not composed)")
+                out.append(function(w, st, 1.0, 1.0))
+            return Composed(tuple(out))
+        return None
 
     def frame(where: str, spec: Any) -> Frame:
         if spec is None:
@@ -337,7 +424,7 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
                     raise cx.fail(wt, f"unknown fallback coordinate {name!r}")
             if math.sqrt(sum(a * a for a in axis)) < 1e-12:
                 raise cx.fail(wt, "axis must be non-zero")
-            steps.append(Transform(kind, axis, fn, coord, fb))  # type: ignore[arg-type]
+            steps.append(Transform(kind, axis, fn, coord, fb))
         joints.append(
             Joint(
                 j["name"],
@@ -363,7 +450,7 @@ def model_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Mo
                 cx.string(w + ".keyword", m.get("keyword"), optional=True),
                 cx.string(w + ".component", m.get("component"), optional=True),
             )
-        )  # type: ignore[arg-type]
+        )
 
     ordered = order_joints(joints, root, source=source)
     model = Model(

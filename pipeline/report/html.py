@@ -12,6 +12,7 @@ all of ``mocap qc``.
 from __future__ import annotations
 
 import html
+from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import quote
 
@@ -41,7 +42,8 @@ def _esc(v) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return ""
     if isinstance(v, (float, np.floating)):
-        return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0f}"
+        x = float(v)
+        return f"{x:.3g}" if abs(x) < 1e4 else f"{x:.0f}"
     return html.escape(str(v))
 
 
@@ -49,7 +51,9 @@ def _link(href: str, text: str) -> str:
     return f'<a href="{quote(href)}">{html.escape(text)}</a>'
 
 
-def _table(df: pd.DataFrame, links: dict[str, callable] | None = None, *, empty: str = "none") -> str:
+def _table(
+    df: pd.DataFrame | None, links: dict[str, Callable[[dict], str]] | None = None, *, empty: str = "none"
+) -> str:
     if df is None or not len(df):
         return f'<p class="note">{html.escape(empty)}</p>'
     shown = df.copy().astype(object)
@@ -168,6 +172,11 @@ def render_report(out_dir: str | Path, qc: QCResult) -> str:
         _table(sess, {"session": folder_link, "files": files_link}),
         "<h2>Joint-centre methods</h2>",
         _table(qc.tables.get("joint_centre_methods"), empty="none"),
+        "<h2>Lab frames</h2>",
+        '<p class="note">Positions in the outputs (joint_centers.csv x/y/z, markers.csv static_* / '
+        "fitted_*) are in each file's own lab frame; the models, IK and the .mot files work in the "
+        "model frame, model = R lab (R per session below; lab = R<sup>T</sup> model).</p>",
+        _table(qc.tables.get("lab_frames"), {"session": folder_link}, empty="none"),
         "<h2>QC tables</h2>",
         f"<p>{qc_links}</p>",
         "</body></html>",

@@ -18,6 +18,8 @@ session.  Tables (``docs/reports.md``):
 ``missing``               per motion trial x keyword marker: missing fraction, longest gap
 ``asymmetry``             right vs left scale groups
 ``joint_centre_methods``  sessions per joint-centre method
+``lab_frames``            per session: the lab's vertical axis, how it was found, from which
+                          trial, the lab -> model rotation (static_report.json ``lab_frame``)
 ========================  =====================================================
 """
 
@@ -182,14 +184,23 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     """Every QC table of the run in ``out_dir`` (see the module docstring)."""
     out = Path(out_dir)
     sessions, run = load_sessions_table(out)
-    mk, sc, jc, ms, ik, rg = [], [], [], [], [], []
-    fit, ikrms = {}, {}
+    mk: list[pd.DataFrame] = []
+    sc: list[pd.DataFrame] = []
+    jc: list[pd.DataFrame] = []
+    ms: list[pd.DataFrame] = []
+    ik: list[pd.DataFrame] = []
+    rg: list[pd.DataFrame] = []
+    frames: list[pd.DataFrame] = []
+    fit: dict[str, float] = {}
+    ikrms: dict[str, float] = {}
     for r in sessions[sessions["status"] == "done"].itertuples(index=False):
         folder = out / r.session
         tag = {"session": r.session, "subject": r.subject}
         rep_p = folder / "static_report.json"
         rep = json.loads(rep_p.read_text(encoding="utf-8")) if rep_p.is_file() else {}
         static = Path(rep["static"]).name if rep.get("static") else None
+        if rep.get("lab_frame"):
+            frames.append(lab_frame_row(r.session, rep["lab_frame"]))
         if rep.get("fit_rms_m") is not None:
             fit[r.session] = 1000.0 * rep["fit_rms_m"]
         markers = _read_csv(folder / "markers.csv")
@@ -255,8 +266,26 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         "asymmetry": asy,
         "moved_markers": rig,
         "joint_centre_methods": methods,
+        "lab_frames": pd.DataFrame(frames, columns=LAB_FRAME_COLUMNS),
     }
     return QCResult(tables, run)
+
+
+LAB_FRAME_COLUMNS = ["session", "vertical_axis", "source", "from_trial", "rotation_lab_to_model"]
+
+
+def lab_frame_row(session: str, lf: dict) -> dict:
+    """One ``lab_frames`` row from a static report's ``lab_frame`` record."""
+    R = lf.get("rotation_lab_to_model") or []
+    return {
+        "session": session,
+        "vertical_axis": lf.get("vertical_axis")
+        if lf.get("rotated")
+        else f"{lf.get('vertical_axis')} (kept)",
+        "source": lf.get("source"),
+        "from_trial": Path(lf["from_trial"]).name if lf.get("from_trial") else None,
+        "rotation_lab_to_model": "[" + "; ".join(" ".join(f"{x:g}" for x in row) for row in R) + "]",
+    }
 
 
 def write_qc(out_dir: str | Path, qc: QCResult) -> list[Path]:
@@ -265,9 +294,8 @@ def write_qc(out_dir: str | Path, qc: QCResult) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, df in qc.tables.items():
+        # called at once (atomic_write is synchronous): no late-binding default needed
         written.append(
-            atomic_write(
-                folder / f"{name}.csv", lambda p, df=df: df.to_csv(p, index=False, float_format=CSV_FLOAT)
-            )
+            atomic_write(folder / f"{name}.csv", lambda p: df.to_csv(p, index=False, float_format=CSV_FLOAT))
         )
     return written

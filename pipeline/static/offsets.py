@@ -30,8 +30,9 @@ def marker_roles(model: Model, vocabulary: Vocabulary) -> tuple[str, ...]:
     """Role of each model marker: its keyword's role (``configs/markers.toml``), ``optional``
     without a keyword; a model marker flagged ``fixed`` is ``fixed`` unless it is critical."""
     out = []
-    for mk in model.markers:
-        kw = mk.keyword or vocabulary.keyword(mk.name)
+    by_name = vocabulary.keywords_for([mk.name for mk in model.markers])  # as core/matching.py
+    for mk, name_kw in zip(model.markers, by_name):
+        kw = mk.keyword or name_kw
         role = vocabulary.info(kw).role if kw is not None and vocabulary.is_keyword(kw) else "optional"
         if mk.fixed and role != "critical":
             role = "fixed"
@@ -69,6 +70,7 @@ def compute_offsets(
     ``observed (S, M)``; ``usable (S, M)``: marker on a loaded part of a fitted subject."""
     dt = q.dtype
     res = fk(cm, q, scale, active=free)
+    assert res.rotations is not None and res.positions is not None  # segments=True (default)
     seg = cm.marker_seg
     R = res.rotations[:, seg]  # (S, M, 3, 3)
     p = res.positions[:, seg]  # (S, M, 3)

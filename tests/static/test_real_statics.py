@@ -4,11 +4,12 @@ Vicon Plug-in-Gait calibration (C3D, Vicon's own joint centres as reference)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from pipeline import load_model
-from pipeline.core.config import config_from_dict
 from pipeline.io.batch import build_batch
 from pipeline.io.readers import read_trial
 from pipeline.io.session import load_session
@@ -35,6 +36,26 @@ VICON = {
     ("wrist", "r"): "RRAO",
     ("wrist", "l"): "LRAO",
 }
+
+
+# subject01's toe and acromion markers under names no vocabulary knows: a static that
+# fails for naming (neither legs nor arms can be loaded)
+UNKNOWN_NAMES = {
+    "R.Toe.Tip": "R.Toe.Nail",
+    "L.Toe.Tip": "L.Toe.Nail",
+    "R.Acromium": "R.Shoulder.Pad",
+    "L.Acromium": "L.Shoulder.Pad",
+}
+
+
+def renamed_trc(src, dst, renames: dict):
+    """Copy TRC ``src`` to ``dst`` with marker names (header line 4) renamed."""
+    lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
+    cells = lines[3].split("\t")
+    assert all(r in cells for r in renames), renames
+    lines[3] = "\t".join(renames.get(c, c) for c in cells)
+    dst.write_text("".join(lines), encoding="utf-8")
+    return dst
 
 
 def session(tmp_path, name, files: dict, extra: dict | None = None):
@@ -105,14 +126,40 @@ def test_gait2392_static_with_import_variables(tmp_path, shared_data, body):
     assert float(r.fit_rms[0]) < 0.02
 
 
-def test_gait2392_without_the_mapping_cannot_load(tmp_path, shared_data, body):
+def test_gait2392_without_a_mapping_by_landmark_names(tmp_path, shared_data, body):
+    """R.Toe.Tip (approximation of the toe) and R.Acromium (acromion) need no importVariables.txt
+    any more: the result equals the mapped one, and the toe approximation is a warning."""
     src = shared_data / "opensim/gait2392/subject01_static.trc"
-    ls = load_session(session(tmp_path, "subject01", {"subject01_static.trc": src}))
+    plain = load_session(session(tmp_path, "plain", {"subject01_static.trc": src}))
+    mapped = load_session(
+        session(tmp_path, "mapped", {"subject01_static.trc": src}, {"importVariables.txt": GAIT2392_MAP})
+    )
+    assert plain.static.keywords == mapped.static.keywords
+    assert any("'R.Toe.Tip' used as RToe (approximation" in w for w in plain.warnings)
+    r = process_static(build_batch([plain, mapped]), body)
+    assert bool(r.ok.all()), r.errors
+    torch_equal = np.array_equal(r.scale[0].numpy(), r.scale[1].numpy())
+    assert torch_equal and np.array_equal(r.offsets[0].numpy(), r.offsets[1].numpy())
+
+
+def test_gait2392_with_unknown_names_cannot_load(tmp_path, shared_data, body):
+    folder = tmp_path / "subject01"
+    folder.mkdir()
+    src = shared_data / "opensim/gait2392/subject01_static.trc"
+    renamed_trc(src, folder / "subject01_static.trc", UNKNOWN_NAMES)
+    ls = load_session(folder)
     r = process_static(build_batch([ls]), body)
     msg = str(r.errors[0])
     assert not bool(r.ok[0]) and "subject01_static.trc" in msg
     assert "neither the lower body nor the upper body" in msg
     assert "RToe (R.TOE, RTOE, RMET)" in msg and "RShoulder (R.SHOULDER, RSHO)" in msg
+    # the mapping assistant: likeliest unmatched markers per missing keyword, and the fix
+    assert "likeliest unmatched markers: RToe: 'R.Toe.Nail'" in msg
+    assert "LShoulder: 'L.Shoulder.Pad'" in msg
+    fix = r.errors[0].fix
+    for pair in ("R.Toe.Nail -> RToe", "L.Toe.Nail -> LToe", "R.Shoulder.Pad -> RShoulder"):
+        assert pair in fix
+    assert f"mocap map {folder} --write importVariables.txt" in fix
 
 
 def test_helen_hayes_static_trb(tmp_path, shared_data, body):
@@ -134,44 +181,53 @@ def test_helen_hayes_static_trb(tmp_path, shared_data, body):
     assert int(r.jc_frames[0].max()) == 247
 
 
-def test_plug_in_gait_calibration_against_vicon(tmp_path, shared_data, body):
+def _vicon_centres(trial):
+    dp = trial.metadata["derived_points"]
+    return {k: np.nanmean(np.asarray(dp[v]), axis=0) for k, v in VICON.items()}
+
+
+def distance_table(tmp_path, shared_data, body):
+    """Every method path's distance (m) to Vicon's centres on the PiG calibration, in the
+    file's own lab frame (the session is rotated Z-up -> Y-up and written back)."""
     src = shared_data / "btk/PiG_Calibration-FlatFoot-Full.c3d"
-    cfg = config_from_dict({"session": {"vertical": "none"}})  # compare in the file's lab frame
-    ls = load_session(session(tmp_path, "BELT_C", {"PiG_Calibration-FlatFoot-Full.c3d": src}), cfg)
-    # PROCESSING: leg length 800 mm, knee 105, ankle 55 (no medial markers: diameter methods)
-    assert ls.personal.leg_length_r == pytest.approx(0.8) and ls.personal.knee_diameter_l == pytest.approx(
-        0.105
-    )
-    dp = ls.static.metadata["derived_points"]
-    vic = {k: np.nanmean(np.asarray(dp[v]), axis=0) for k, v in VICON.items()}
+    ls = load_session(session(tmp_path, "BELT_C", {"PiG_Calibration-FlatFoot-Full.c3d": src}))
+    assert ls.lab_frame.axis == "+z" and ls.lab_frame.rotated
+    vic = _vicon_centres(read_trial(src))  # straight from the file: no rotation
     batch = build_batch([ls])
     rows = {}
-    for hip in ("davis", "bell", "harrington"):
-        r = process_static(batch, body, options=StaticOptions(hip_method=hip))
+
+    def add(r):
         assert bool(r.ok[0]), r.errors[0]
         for j, key in enumerate(r.joints):
             m = METHODS[key[0]][int(r.jc_method[0, j])]
             rows[(key, m)] = float(np.linalg.norm(r.jc_lab[0, j].numpy() - vic[key]))
-        if hip == "davis":
-            for side in "rl":
-                assert r.method(0, "hip", side) == "davis"
-                d = rows[(("hip", side), "davis")]
-                assert d < 0.005, f"Davis hip {side} is {1000 * d:.1f} mm from Vicon's"
+        return r
+
+    for hip in ("davis", "bell", "harrington"):
+        add(process_static(batch, body, options=StaticOptions(hip_method=hip)))
+    pig = StaticOptions(hip_method="davis", knee_method="pig", ankle_method="pig")
+    add(process_static(batch, body, options=pig))
     # without the PROCESSING diameters the 10 % rules
     nodiam = dict(knee_diameter_r=None, knee_diameter_l=None, ankle_diameter_r=None, ankle_diameter_l=None)
-    import dataclasses
+    add(process_static(batch, body, personal=dataclasses.replace(ls.personal, **nodiam)))
+    return ls, rows
 
-    r = process_static(batch, body, personal=dataclasses.replace(ls.personal, **nodiam))
-    for j, key in enumerate(r.joints):
-        if key[0] in ("knee", "ankle"):
-            rows[(key, METHODS[key[0]][int(r.jc_method[0, j])])] = float(
-                np.linalg.norm(r.jc_lab[0, j].numpy() - vic[key])
-            )
-    print("\nPlug-in-Gait calibration BELT_C: our centre -> Vicon's (mm)")
+
+def test_plug_in_gait_calibration_against_vicon(tmp_path, shared_data, body):
+    ls, rows = distance_table(tmp_path, shared_data, body)
+    # PROCESSING: leg length 800 mm, knee 105, ankle 55 (no medial markers: diameter methods)
+    assert ls.personal.leg_length_r == pytest.approx(0.8) and ls.personal.knee_diameter_l == pytest.approx(
+        0.105
+    )
+    print("\nPlug-in-Gait calibration BELT_C: our centre -> Vicon's (mm), the file's lab frame")
     for (key, m), d in sorted(rows.items()):
         print(f"  {key[0]:8s} {key[1]}  {m:16s} {1000 * d:6.1f}")
-    # every centre is within a few centimetres of Vicon's (their knee/ankle/elbow/wrist rules
-    # add marker radii and use the wand/width measurements; ours are the spec's)
+    # Vicon's own methods reproduced: Davis hips, the chord knees and ankles
+    for joint, m in (("hip", "davis"), ("knee", "pig_wand"), ("ankle", "pig_wand")):
+        for sd in "rl":
+            d = rows[((joint, sd), m)]
+            assert d < 0.005, f"{m} {joint}_{sd} is {1000 * d:.1f} mm from Vicon's"
+    # the spec's rules are other definitions, within a few centimetres
     assert max(rows.values()) < 0.05
     assert {m for (_, m) in rows} >= {
         "davis",
@@ -179,7 +235,31 @@ def test_plug_in_gait_calibration_against_vicon(tmp_path, shared_data, body):
         "harrington",
         "diameter",
         "ratio",
+        "pig_wand",
         "trunk",
         "axis",
         "radius_ulna",
     }
+
+
+@pytest.mark.parametrize(
+    "rel",
+    [
+        "opensim/rajagopal/static_walk_1.trc",
+        "opensim/rajagopal/static_run.trc",
+        "fukuchi/RBDS001static.c3d",
+        "opensim/gait2392/subject01_static.trc",
+    ],
+)
+def test_published_marker_sets_need_no_import_variables(tmp_path, shared_data, body, rel):
+    """Default configuration, no importVariables.txt: the static is processed (the names are
+    the Rajagopal / Hamner, Fukuchi 2017 and gait2392 sets' own)."""
+    src = shared_data / rel
+    ls = load_session(session(tmp_path, "S", {src.name: src}))
+    r = process_static(build_batch([ls]), body)
+    assert bool(r.ok[0]), r.errors[0]
+    rep = r.report(0)
+    assert rep["components"]["pelvis"] and rep["components"]["lower_body"]
+    if "fukuchi" not in rel:  # Fukuchi's set has no arm markers
+        assert rep["components"]["upper_body"]
+    assert float(r.fit_rms[0]) < 0.02
