@@ -704,6 +704,7 @@ def _swap_candidates(p: _IKProblem, sol: _Solutions, idx: torch.Tensor):
     """Rows of ``idx`` where exchanging one candidate pair's labels would fit far better at
     the current solution -> ``(rows (n,), pairs (n, 2))``, the best pair per frame."""
     rule, pairs = p.rule, p.pairs
+    assert rule is not None
     fb = p.frame_batch(idx, sol, reject=False)
     code = sol.rejected[idx]
     used = (fb.weights > 0) & ((code == Reject.NONE) | (code == Reject.RESIDUAL))
@@ -730,7 +731,8 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
     pairs go to ``sol.swapped``; with ``fix_swaps`` the exchanged labels and solution are
     kept, otherwise the frame is solved without both markers from the exchanged solution
     (its basin), where that is preferred to the current solution."""
-    if p.rule is None or p.pairs.numel() == 0:
+    rule = p.rule
+    if rule is None or p.pairs.numel() == 0:
         return
     rows = p.real_rows
     rows = rows[torch.isfinite(sol.q[rows]).all(-1)]
@@ -789,21 +791,20 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
             )
         else:
             # the labels as recorded, without the pair, from the exchanged solution's basin
-            code = sol.rejected[f_rows].clone()
+            codes = sol.rejected[f_rows].clone()
             ar = torch.arange(f_rows.numel())
-            for c in (0, 1):
-                m_ = f_pr[:, c]
-                code[ar, m_] = torch.where(code[ar, m_] == Reject.NONE, Reject.RESIDUAL, code[ar, m_]).to(
-                    code.dtype
-                )
+            for side in (0, 1):
+                m_ = f_pr[:, side]
+                free_ = codes[ar, m_] == Reject.NONE
+                codes[ar[free_], m_[free_]] = Reject.RESIDUAL
             fbn = p.frame_batch(f_rows, sol, reject=False)
-            fbn = fbn.replace(weights=fbn.weights * (code == Reject.NONE).to(p.dtype))
+            fbn = fbn.replace(weights=fbn.weights * (codes == Reject.NONE).to(p.dtype))
             out = _solve(p, fbn, o.q[f])
             base = p.frame_batch(f_rows, sol, reject=False)
             used = base.weights > 0
             r_cur = _distances(p, base, sol.q[f_rows])
             r_new = _distances(p, base, out.q)
-            tau = frame_threshold(r_new, code == Reject.NONE, p.rule)
+            tau = frame_threshold(r_new, codes == Reject.NONE, rule)
             better = (out.status == Status.CONVERGED) & _preferred(
                 p,
                 truncated_cost(r_new, base.weights * used, tau),
@@ -814,7 +815,7 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
             )
             if bool(better.any()):
                 _take(p, sol, f_rows[better], out, better)
-                sol.rejected[f_rows[better]] = code[better]
+                sol.rejected[f_rows[better]] = codes[better]
     if n_found:
         log.info(
             "ik: label swaps found in %d frame(s)%s", n_found, " and fixed" if p.options.fix_swaps else ""

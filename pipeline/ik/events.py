@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from ..io.ik_files import EVENT_COLUMNS
 from .robust import Reject
 
@@ -113,7 +114,20 @@ def trial_events(result, s: int) -> list[IKEvent]:
 
     def ev(kind, names, a, b, frames, fraction, fixed, detail, message):
         out.append(
-            IKEvent(trial, kind, tuple(names), a, b, float(t[a]), float(t[b]), frames, fraction, fixed, detail, message)
+            IKEvent(
+                trial,
+                kind,
+                tuple(names),
+                a,
+                b,
+                float(t[a]),
+                float(t[b]),
+                frames,
+                fraction,
+                fixed,
+                detail,
+                message,
+            )
         )
 
     # markers rejected in some frames
@@ -122,7 +136,8 @@ def trial_events(result, s: int) -> list[IKEvent]:
     res_mm = result.residuals[s, :n].double().cpu().numpy() * 1e3
     for m in np.flatnonzero((rej != 0).any(0)).tolist():
         frames = np.flatnonzero(rej[:, m] != 0)
-        k, n_seen = frames.size, max(int(seen[:, m].sum()), k)
+        k = int(frames.size)
+        n_seen = max(int(seen[:, m].sum()), k)
         codes, counts = np.unique(rej[frames, m], return_counts=True)
         parts = []
         for c, cnt in sorted(zip(codes.tolist(), counts.tolist()), key=lambda x: -x[1]):

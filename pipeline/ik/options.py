@@ -132,9 +132,13 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
         "(threshold = reject_k x scale)",
     )
     robust_floor_mm: float = setting(
-        5.0, "smallest residual scale of a frame (mm): a frame fitted to 0.1 mm rejects nothing for it", gt=0.0
+        5.0,
+        "smallest residual scale of a frame (mm): a frame fitted to 0.1 mm rejects nothing for it",
+        gt=0.0,
     )
-    reject_k: float = setting(6.0, "reject a marker whose residual exceeds this x the frame's scale ...", gt=0.0)
+    reject_k: float = setting(
+        6.0, "reject a marker whose residual exceeds this x the frame's scale ...", gt=0.0
+    )
     reject_min_mm: float = setting(
         100.0,
         "... and this (mm); also the cluster-fit tolerance of the robust start",

@@ -73,6 +73,10 @@ def _numeric_csv(path: Path, columns: Sequence[str], values: np.ndarray, fmt: st
     atomic_write_text(path, head.getvalue() + body.getvalue().replace("nan", ""))  # numbers only
 
 
+def _csv_frame(path: Path, df: pd.DataFrame) -> None:
+    atomic_write(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.6g"))
+
+
 def write_ik_outputs(
     result,
     model,
@@ -120,6 +124,6 @@ def write_ik_outputs(
             written.append(p)
         p = out / f"{stem}_ik_events.csv"
         events = pd.DataFrame([e.row() for e in result.events(s)], columns=EVENT_COLUMNS)
-        atomic_write(p, lambda tmp, df=events: df.to_csv(tmp, index=False, float_format="%.6g"))
+        _csv_frame(p, events)
         written.append(p)
     return written
