@@ -137,6 +137,7 @@ def run(args) -> int:
         **result.summary(),
         "files": [str(p) for p in written],
         "warnings": list(result.warnings),
+        "events": [{**e.row(), "trial": n} for s, n in enumerate(names) for e in result.events(s)],
     }
     if args.json:
         print(json.dumps(summary, indent=1))
@@ -148,4 +149,7 @@ def run(args) -> int:
         )
         for w in result.warnings:
             print(f"  warning: {w}")
+        for ev in summary["events"]:
+            if ev["kind"] != "wrap":
+                print(f"  {ev['trial']}: {ev['kind']}: {ev['message']}")
     return 0

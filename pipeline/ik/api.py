@@ -85,6 +85,9 @@ _SAME_BRANCH_RAD = 0.02
 _FLIP_ROUNDS = 50
 #: a trial with jumps in more than this fraction of its frames is not repaired frame by frame
 _MAX_SPIKE_FRACTION = 0.2
+#: LM iterations of the cold pass at most when the robust stage follows (clean frames
+#: converge in 3-7; the robust stage re-solves the others from their iterate)
+_COLD_ITERATIONS = 15
 #: LM iterations of one IRLS pass at most: it only has to move the solution away from the
 #: gross errors; the solve after the rejection converges
 _IRLS_ITERATIONS = 10
@@ -458,13 +461,16 @@ def _zero_start(p: _IKProblem, fb: FrameBatch) -> torch.Tensor:
 
 
 def _cold_pass(p: _IKProblem, progress) -> _Solutions:
-    """Every real frame from its closed-form start."""
+    """Every real frame from its closed-form start.  With the robust stage, at most
+    ``_COLD_ITERATIONS`` iterations: a frame not converged by then (a gross error drags
+    least squares along for dozens of iterations) is solved again by the robust stage."""
     sol = _Solutions.empty(p)
     rows = p.real_rows
     done = 0
+    cap = _COLD_ITERATIONS if p.rule is not None else None
     for _, idx in p.chunks(rows):
         fb = p.frame_batch(idx, sol)
-        sol.store(p, idx, _solve(p, fb, _cold_start(p, fb)))
+        sol.store(p, idx, _solve(p, fb, _cold_start(p, fb), max_iterations=cap))
         done += idx.numel()
         if progress is not None:
             progress(done, rows.numel())
@@ -520,11 +526,29 @@ class _Robust:
     tau: torch.Tensor
 
 
-def _robust_solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor) -> _Robust:
+def _robust_solve(p: _IKProblem, fb: FrameBatch, q0: torch.Tensor, *, plain_first: bool = False) -> _Robust:
     """IRLS passes from ``q0``, then rejection of the markers above each frame's threshold
-    and a plain solve without them, repeated until the rejected set holds (``rule.rounds``)."""
+    and a plain solve without them, repeated until the rejected set holds (``rule.rounds``).
+
+    ``plain_first``: a plain solve from ``q0`` first; frames with no marker above the
+    threshold there are done (a test of exchanged labels on an otherwise clean frame)."""
     rule = p.rule
     assert rule is not None
+    if plain_first:
+        out = _solve(p, fb, q0)
+        r = _distances(p, fb, out.q)
+        used = fb.weights > 0
+        tau = frame_threshold(r, used, rule)
+        clean = ~((r > tau.unsqueeze(1)) & used).any(1) & (out.status == Status.CONVERGED)
+        done = _Robust(out, torch.zeros_like(used), tau)
+        if bool(clean.all()):
+            return done
+        rest = torch.nonzero(~clean).flatten()
+        part = _robust_solve(p, fb.take(rest), q0[rest])
+        part = dataclasses.replace(
+            part, out=dataclasses.replace(part.out, iterations=part.out.iterations + out.iterations[rest])
+        )
+        return _scatter_robust(done, rest, part)
     w0 = fb.weights
     used = w0 > 0
     q = q0
@@ -570,9 +594,27 @@ def _duplicate_winners(
     return dup & ~beaten & (r <= tau.unsqueeze(1))
 
 
+def _rows_of(out: LMOutput, idx: torch.Tensor) -> LMOutput:
+    """Rows ``idx`` of a solver output."""
+    return LMOutput(*(getattr(out, f.name)[idx] for f in dataclasses.fields(out)))
+
+
+def _scatter_robust(base: _Robust, idx: torch.Tensor, part: _Robust) -> _Robust:
+    """``base`` with its rows ``idx`` replaced by ``part`` (same shapes otherwise)."""
+    fields = {}
+    for f in dataclasses.fields(base.out):
+        t = getattr(base.out, f.name).clone()
+        t[idx] = getattr(part.out, f.name)
+        fields[f.name] = t
+    rej, tau = base.rejected.clone(), base.tau.clone()
+    rej[idx], tau[idx] = part.rejected, part.tau
+    return _Robust(LMOutput(**fields), rej, tau)
+
+
 def _robust_pass(p: _IKProblem, sol: _Solutions) -> None:
-    """Frames with a sample fault (:func:`~pipeline.ik.robust.sample_faults`) or a marker
-    beyond the frame's threshold ``tau`` at its solution are solved robustly
+    """Frames with a sample fault (:func:`~pipeline.ik.robust.sample_faults`), a marker
+    beyond the frame's threshold ``tau`` at its solution, or stopped at the cold pass's
+    iteration cap are solved robustly
     (:func:`_robust_solve`) from their solution and from the robust closed-form start; the
     preferred one by truncated cost (:func:`~pipeline.ik.robust.truncated_cost`,
     :func:`_preferred`) wins, with its rejected markers.  Of markers sharing one position,
@@ -594,18 +636,34 @@ def _robust_pass(p: _IKProblem, sol: _Solutions) -> None:
         used |= back
         code = torch.where(back, torch.zeros_like(code), code)
         gate = ((r > tau.unsqueeze(1)) & used).any(1) | (code != Reject.NONE).any(1) | back.any(1)
+        gate |= sol.status[idx] == Status.MAX_ITERATIONS  # stopped at the cold pass's cap
         if not bool(gate.any()):
             continue
         g = idx[gate]
         fbg = fb.take(gate)
         fbg = fbg.replace(weights=fbg.weights * used[gate].to(p.dtype))
         n_gated += g.numel()
-        tries = [_robust_solve(p, fbg, sol.q[g]), _robust_solve(p, fbg, _cold_start(p, fbg))]
+        # first from the robust closed-form start; from the least-squares solution as well
+        # where that start ended worse than the least-squares solution itself, rejected more
+        # than one marker, or did not converge
         usedg = used[gate]
-        dists = [_distances(p, fbg, t.out.q) for t in tries]
-        tau_c = torch.minimum(*[frame_threshold(d, usedg, rule) for d in dists])
-        tcs = [truncated_cost(d, fbg.weights, tau_c) for d in dists]
-        best = _pick(p, tcs, [t.out for t in tries])
+        first = _robust_solve(p, fbg, _cold_start(p, fbg))
+        d1 = _distances(p, fbg, first.out.q)
+        r_ls = r[gate]
+        tau_c = torch.minimum(frame_threshold(d1, usedg, rule), frame_threshold(r_ls, usedg, rule))
+        tc1 = truncated_cost(d1, fbg.weights, tau_c)
+        doubt = (tc1 > truncated_cost(r_ls, fbg.weights, tau_c)) | (first.rejected.sum(1) > 1)
+        doubt |= first.out.status != Status.CONVERGED
+        tries = [first]
+        best = torch.zeros(g.numel(), dtype=torch.long)
+        if bool(doubt.any()):
+            di = torch.nonzero(doubt).flatten()
+            second = _robust_solve(p, fbg.take(di), sol.q[g[di]])
+            d2 = _distances(p, fbg.take(di), second.out.q)
+            tc2 = truncated_cost(d2, fbg.weights[di], tau_c[di])
+            pick = _pick(p, [tc1[di], tc2], [_rows_of(first.out, di), second.out])
+            tries.append(_scatter_robust(first, di, second))
+            best[di] = pick
         code_g = code[gate]
         for h, t in enumerate(tries):
             pick = best == h
@@ -644,11 +702,11 @@ def _swap_test(
     p: _IKProblem, sol: _Solutions, rows: torch.Tensor, pr: torch.Tensor, q_extra=None
 ) -> _SwapTest:
     """Exchange the labels of pair ``pr (n, 2)`` in ``rows (n,)`` and solve robustly from the
-    current solution, from the robust closed-form start of the exchanged labels (and from
-    ``q_extra (n, C)``).  Found where the best exchanged solution converged, fits both
-    markers of the pair as inliers (within ``reject_k`` x the frame's median residual) and
-    is preferred (:func:`_preferred`) to the current solution, both judged by the truncated
-    cost of all their markers at one threshold."""
+    robust closed-form start of the exchanged labels -- and, for the frames that does not
+    fit, from ``q_extra (n, C)`` and from the current solution.  Found where the exchanged
+    solution converged, fits the pair's observed markers as inliers (within ``reject_k`` x
+    the frame's median residual) and is preferred (:func:`_preferred`) to the current
+    solution, both judged by the truncated cost of all their markers at one threshold."""
     rule = p.rule
     assert rule is not None
     n = rows.numel()
@@ -661,8 +719,6 @@ def _swap_test(
     code = torch.where(code == Reject.RESIDUAL, torch.zeros_like(code), code)
     fbs = p.frame_batch(rows, sol, reject=False, source=src)
     fbs = fbs.replace(weights=fbs.weights * (code == Reject.NONE).to(p.dtype))
-    starts = [sol.q[rows], _cold_start(p, fbs)] + ([] if q_extra is None else [q_extra])
-    tries = [_robust_solve(p, fbs, q0) for q0 in starts]
     # the current labelling and solution, judged on the same footing
     base = p.frame_batch(rows, sol, reject=False)
     used_now = (
@@ -670,29 +726,46 @@ def _swap_test(
     )
     r_now = _distances(p, base, sol.q[rows])
     inl_now = used_now & (sol.rejected[rows] == Reject.NONE)
+    tau_now = frame_threshold(r_now, inl_now, rule)
     w_new = fbs.weights
-    tcs, taus = [], []
-    for t in tries:
-        r_new = _distances(p, fbs, t.out.q)
-        tau = torch.minimum(frame_threshold(r_now, inl_now, rule), frame_threshold(r_new, w_new > 0, rule))
-        scale = masked_median(r_new, (w_new > 0) & ~t.rejected).clamp_min(rule.floor)
-        fits = (r_new.gather(1, pr) <= rule.k * scale.unsqueeze(1)).all(1) & ~t.rejected.gather(1, pr).any(1)
+
+    def attempt(sub: torch.Tensor, q0: torch.Tensor):
+        """Robust solve of rows ``sub`` from ``q0`` -> (truncated cost, inf unless it fits
+        the pair as inliers; threshold; the solve)."""
+        fb_s = fbs.take(sub)
+        t = _robust_solve(p, fb_s, q0, plain_first=True)
+        r_new = _distances(p, fb_s, t.out.q)
+        w_s = w_new[sub]
+        tau = torch.minimum(tau_now[sub], frame_threshold(r_new, w_s > 0, rule))
+        scale = masked_median(r_new, (w_s > 0) & ~t.rejected).clamp_min(rule.floor)
+        pr_s = pr[sub]
+        seen_pr = w_s.gather(1, pr_s) > 0  # a pair member may be missing (its data went to the other)
+        near = r_new.gather(1, pr_s) <= rule.k * scale.unsqueeze(1)
+        fits = (near | ~seen_pr).all(1) & seen_pr.any(1) & ~t.rejected.gather(1, pr_s).any(1)
         good = torch.isfinite(t.out.q).all(-1) & fits & (t.out.status == Status.CONVERGED)
-        tc = truncated_cost(r_new, w_new, tau)
-        tcs.append(torch.where(good, tc, torch.full_like(tc, float("inf"))))
-        taus.append(tau)
-    outs = [t.out for t in tries]
-    sel = _pick(p, tcs, outs)
-    tc_b, tau_b = torch.stack(tcs)[sel, ar], torch.stack(taus)[sel, ar]
-    q_b = torch.stack([o.q for o in outs])[sel, ar]
-    out = LMOutput(
-        q=q_b,
-        cost=torch.stack([o.cost for o in outs])[sel, ar],
-        iterations=torch.stack([o.iterations for o in outs])[sel, ar],
-        status=torch.stack([o.status for o in outs])[sel, ar],
-        observable=torch.stack([o.observable for o in outs])[sel, ar],
-    )
-    rej = torch.stack([t.rejected for t in tries])[sel, ar]
+        tc = truncated_cost(r_new, w_s, tau)
+        return torch.where(good, tc, torch.full_like(tc, float("inf"))), tau, t
+
+    # the closed-form start of the exchanged labels first; the other starts only for the
+    # frames it did not fit
+    tc_b, tau_b, best = attempt(ar, _cold_start(p, fbs))
+    for q0 in ([] if q_extra is None else [q_extra]) + [sol.q[rows]]:
+        miss = torch.nonzero(~torch.isfinite(tc_b)).flatten()
+        if not miss.numel():
+            break
+        tc_m, tau_m, t_m = attempt(miss, q0[miss])
+        take = torch.isfinite(tc_m)
+        if bool(take.any()):
+            sel_rows = miss[take]
+            tc_b, tau_b = tc_b.clone(), tau_b.clone()
+            tc_b[sel_rows], tau_b[sel_rows] = tc_m[take], tau_m[take]
+            best = _scatter_robust(
+                best,
+                sel_rows,
+                _Robust(_rows_of(t_m.out, torch.nonzero(take).flatten()), t_m.rejected[take], t_m.tau[take]),
+            )
+    out, q_b = best.out, best.out.q
+    rej = best.rejected
     tc_now = truncated_cost(r_now, base.weights * used_now, tau_b)
     found = torch.isfinite(tc_b) & _preferred(
         p, tc_b, q_b, tc_now, sol.q[rows], out.observable & ~sol.unobservable[rows]
@@ -742,30 +815,34 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
         if cr.numel():
             t = _swap_test(p, sol, cr, cp)
             tests.append((cr, cp, t))
-    # every other frame of a trial where a pair was found
-    for cr, cp, t in list(tests):
-        for key in torch.unique(torch.stack([cr[t.found] // p.F, cp[t.found, 0], cp[t.found, 1]], 1), dim=0):
-            s_, a, b = (int(v) for v in key)
-            trial = _trial_rows(p, s_)
-            seen = p.mask[trial][:, [a, b]].all(1) & torch.isfinite(sol.q[trial]).all(-1)
-            done = torch.zeros(p.B, dtype=torch.bool)
-            for cr2, cp2, t2 in tests:
-                hit = t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)
-                done[cr2[hit]] = True
-            rest = trial[seen & ~done[trial]]
-            if not rest.numel():
-                continue
-            hit_rows = torch.cat(
-                [cr2[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests]
-            )
-            hit_q = torch.cat(
-                [t2.solve.out.q[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests]
-            )
-            near = (rest.unsqueeze(1) - hit_rows.unsqueeze(0)).abs().argmin(1)
-            for _, chunk in p.chunks(rest):
-                sel = torch.searchsorted(rest, chunk)
-                pr = torch.tensor([a, b]).expand(chunk.numel(), 2)
-                tests.append((chunk, pr, _swap_test(p, sol, chunk, pr, q_extra=hit_q[near[sel]])))
+    # every other frame of a trial where a pair was found, the pairs found in most frames
+    # first; a frame found with one of them is not tested for the next (a wrong pair can
+    # look better than the current solution while the right one is still unapplied)
+    found_keys: dict[tuple[int, int, int], int] = {}
+    for cr, cp, t in tests:
+        for s_, a, b in torch.stack([cr[t.found] // p.F, cp[t.found, 0], cp[t.found, 1]], 1).tolist():
+            found_keys[(s_, a, b)] = found_keys.get((s_, a, b), 0) + 1
+    done = torch.zeros(p.B, dtype=torch.bool)  # found with a pair extended so far
+    for (s_, a, b), _ in sorted(found_keys.items(), key=lambda kv: (-kv[1], kv[0])):
+        for cr2, cp2, t2 in tests:
+            done[cr2[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)]] = True
+        trial = _trial_rows(p, s_)
+        # frames where one of the two is missing too: its data may be under the other label
+        seen = p.mask[trial][:, [a, b]].any(1) & torch.isfinite(sol.q[trial]).all(-1)
+        rest = trial[seen & ~done[trial]]
+        if not rest.numel():
+            continue
+        hit_rows = torch.cat([cr2[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests])
+        hit_q = torch.cat(
+            [t2.solve.out.q[t2.found & (cp2[:, 0] == a) & (cp2[:, 1] == b)] for cr2, cp2, t2 in tests]
+        )
+        near = (rest.unsqueeze(1) - hit_rows.unsqueeze(0)).abs().argmin(1)
+        for _, chunk in p.chunks(rest):
+            sel = torch.searchsorted(rest, chunk)
+            pr = torch.tensor([a, b]).expand(chunk.numel(), 2)
+            t_new = _swap_test(p, sol, chunk, pr, q_extra=hit_q[near[sel]])
+            tests.append((chunk, pr, t_new))
+            done[chunk[t_new.found]] = True
     # one pair per frame: the found exchange with the lowest truncated cost
     best_tc = torch.full((p.B,), float("inf"), dtype=p.dtype)
     for cr, _, t in tests:
@@ -795,7 +872,7 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
             ar = torch.arange(f_rows.numel())
             for side in (0, 1):
                 m_ = f_pr[:, side]
-                free_ = codes[ar, m_] == Reject.NONE
+                free_ = (codes[ar, m_] == Reject.NONE) & p.mask[f_rows, m_]
                 codes[ar[free_], m_[free_]] = Reject.RESIDUAL
             fbn = p.frame_batch(f_rows, sol, reject=False)
             fbn = fbn.replace(weights=fbn.weights * (codes == Reject.NONE).to(p.dtype))

@@ -123,7 +123,8 @@ def write_ik_outputs(
             _numeric_csv(p, ["time", *result.marker_names], np.column_stack([t, err]), "%.4f")
             written.append(p)
         p = out / f"{stem}_ik_events.csv"
-        events = pd.DataFrame([e.row() for e in result.events(s)], columns=EVENT_COLUMNS)
+        rows = [{**e.row(), "trial": stem} for e in result.events(s)]
+        events = pd.DataFrame(rows, columns=EVENT_COLUMNS)
         _csv_frame(p, events)
         written.append(p)
     return written

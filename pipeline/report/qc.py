@@ -17,6 +17,8 @@ session.  Tables (``docs/reports.md``):
 ``ik_residuals``          per session x marker: median and 95th percentile IK residual (mm)
 ``missing``               per motion trial x keyword marker: missing fraction, longest gap
 ``asymmetry``             right vs left scale groups
+``ik_events``             per motion trial: markers rejected, label swaps, flips, unwrapped
+                          coordinates, coordinates at a bound (from ``<stem>_ik_events.csv``)
 ``joint_centre_methods``  sessions per joint-centre method
 ``lab_frames``            per session: the lab's vertical axis, how it was found, from which
                           trial, the lab -> model rotation (static_report.json ``lab_frame``)
@@ -40,6 +42,7 @@ from .qc_checks import (
     FLAG_COLUMNS,
     asymmetry_check,
     failed_flags,
+    ik_event_check,
     ik_residual_check,
     joint_centre_methods,
     missing_check,
@@ -59,6 +62,10 @@ _CHECK_ORDER = [
     "marker_moved",
     "static_residual",
     "ik_residual",
+    "marker_outlier",
+    "label_swap",
+    "ik_flip",
+    "coordinate_at_bound",
     "missing_data",
     "asymmetry",
 ]
@@ -180,6 +187,21 @@ def _ik_markers(folder: Path, summary: pd.DataFrame | None, markers: pd.DataFram
     return out
 
 
+def _ik_events(folder: Path, summary: pd.DataFrame | None, tag: dict) -> list[pd.DataFrame]:
+    """The ``<stem>_ik_events.csv`` of a session's motion trials, tagged with session,
+    subject and the trial's name from ``ik_summary.csv``."""
+    if summary is None or not len(summary) or "stem" not in summary:
+        return []
+    out = []
+    for stem, trial in zip(summary["stem"], summary["trial"]):
+        if not isinstance(stem, str):
+            continue
+        df = _read_csv(folder / f"{stem}_ik_events.csv")
+        if df is not None and len(df):
+            out.append(df.assign(**tag, trial=trial))
+    return out
+
+
 def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResult:
     """Every QC table of the run in ``out_dir`` (see the module docstring)."""
     out = Path(out_dir)
@@ -190,6 +212,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     ms: list[pd.DataFrame] = []
     ik: list[pd.DataFrame] = []
     rg: list[pd.DataFrame] = []
+    ev: list[pd.DataFrame] = []
     frames: list[pd.DataFrame] = []
     fit: dict[str, float] = {}
     ikrms: dict[str, float] = {}
@@ -225,6 +248,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         ikm = _ik_markers(folder, summ, markers)
         if len(ikm):
             ik.append(ikm.assign(**tag))
+        ev.extend(_ik_events(folder, summ, tag))
 
     def cat(parts):
         return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
@@ -239,8 +263,9 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     mis, f_mis = missing_check(missing_all, opts)
     asy, f_asy = asymmetry_check(scales_all, opts)
     rig, f_rig = rigidity_check(rigid_all, opts)
+    ike, f_ike = ik_event_check(cat(ev), opts)
     methods = joint_centre_methods(joints_all)
-    parts = [x for x in (failed_flags(sessions), f_off, f_rig, f_res, f_ik, f_mis, f_asy) if len(x)]
+    parts = [x for x in (failed_flags(sessions), f_off, f_rig, f_res, f_ik, f_ike, f_mis, f_asy) if len(x)]
     flags = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=FLAG_COLUMNS)
     if len(flags):
         flags["_o"] = flags["check"].map({c: i for i, c in enumerate(_CHECK_ORDER)})
@@ -265,6 +290,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         "missing": mis,
         "asymmetry": asy,
         "moved_markers": rig,
+        "ik_events": ike,
         "joint_centre_methods": methods,
         "lab_frames": pd.DataFrame(frames, columns=LAB_FRAME_COLUMNS),
     }

@@ -30,6 +30,7 @@ __all__ = [
     "rigidity_check",
     "joint_centre_methods",
     "failed_flags",
+    "ik_event_check",
 ]
 
 FLAG_COLUMNS = [
@@ -554,3 +555,130 @@ def rigidity_check(rig: pd.DataFrame, opts: QCOptions):
             }
         )
     return t[cols].reset_index(drop=True), _flags(rows)
+
+
+def ik_event_check(events: pd.DataFrame, opts: QCOptions):
+    """What the robust IK found in the motion trials -> ``(table, flags)``.
+
+    ``events``: concatenated ``<stem>_ik_events.csv`` (pipeline/ik/events.py) with session,
+    subject and trial.  Flags: ``marker_outlier`` (a marker rejected in more than
+    ``max_rejected_fraction`` of the frames it was seen in), ``label_swap`` (always),
+    ``ik_flip`` (a jump of the joint angles that stays: warning; one re-solved: info),
+    ``coordinate_at_bound`` (resting on a bound in more than ``max_at_bound_fraction`` of
+    the frames).  Unwrapped coordinates are in the table only (the pose is unchanged).
+    """
+    cols = ["session", "subject", "trial", "kind", "names", "first_frame", "last_frame", "first_time_s"]
+    cols += ["last_time_s", "frames", "fraction", "fixed", "detail", "message", "flagged"]
+    if not len(events):
+        return pd.DataFrame(columns=cols), _flags([])
+    e = events.copy()
+    e["names"] = e["names"].fillna("").astype(str)
+    e["detail"] = e["detail"].fillna("").astype(str)
+    fixed = e["fixed"].astype(str).str.lower().isin(("true", "1"))
+    kind = e["kind"]
+    e["flagged"] = (
+        ((kind == "marker_outlier") & (e["fraction"] > opts.max_rejected_fraction))
+        | (kind == "label_swap")
+        | (kind == "flip")
+        | ((kind == "coordinate_at_bound") & (e["fraction"] > opts.max_at_bound_fraction))
+    )
+    rows = []
+    for r, fx in zip(e.itertuples(index=False), fixed):
+        if not r.flagged:
+            continue
+        where = f"{r.session}/{r.trial}"
+        frames = (
+            f"frame {int(r.first_frame)}"
+            if r.first_frame == r.last_frame
+            else (f"frames {int(r.first_frame)}-{int(r.last_frame)}")
+        )
+        names = r.names.split(";") if r.names else []
+        base = {
+            "severity": "warning",
+            "session": r.session,
+            "subject": r.subject,
+            "trial": r.trial,
+            "keyword": None,
+            "segment": None,
+            "dataset_median": np.nan,
+            "deviation_mm": np.nan,
+            "z": np.nan,
+        }
+        if r.kind == "marker_outlier":
+            pct = 100.0 * r.fraction
+            rows.append(
+                {
+                    **base,
+                    "check": "marker_outlier",
+                    "marker": names[0] if names else None,
+                    "value": r.fraction,
+                    "unit": "fraction",
+                    "threshold": opts.max_rejected_fraction,
+                    "message": (
+                        f"{where}: {r.names} rejected in {pct:.0f} % of the frames of {r.trial} "
+                        f"({frames}; {r.detail}): mislabelled, moved or fell off -- check the labelling "
+                        f"from frame {int(r.first_frame)} (t = {r.first_time_s:.3f} s)."
+                    ),
+                }
+            )
+        elif r.kind == "label_swap":
+            a, b = (names + ["?", "?"])[:2]
+            rows.append(
+                {
+                    **base,
+                    "check": "label_swap",
+                    "marker": f"{a}<->{b}",
+                    "value": float(r.frames),
+                    "unit": "frames",
+                    "threshold": np.nan,
+                    "message": (
+                        f"{where}: labels {a} and {b} exchanged in {frames} (t = {r.first_time_s:.3f}-"
+                        f"{r.last_time_s:.3f} s, {int(r.frames)} frames). "
+                        + (
+                            "The IK outputs fit them the other way round ([ik] fix_swaps); correct the "
+                            "labels in the capture software."
+                            if fx
+                            else "Both were left out of those frames; correct the labels (or set "
+                            "[ik] fix_swaps = true)."
+                        )
+                    ),
+                }
+            )
+        elif r.kind == "flip":
+            rows.append(
+                {
+                    **base,
+                    "severity": "info" if fx else "warning",
+                    "check": "ik_flip",
+                    "marker": None,
+                    "value": float(r.frames),
+                    "unit": "frames",
+                    "threshold": np.nan,
+                    "message": (
+                        f"{where}: the IK solution flipped in {frames} (t = {r.first_time_s:.3f} s); "
+                        "those frames were re-solved from their neighbours."
+                        if fx
+                        else f"{where}: joint angles jump between frames in {frames} "
+                        f"(t = {r.first_time_s:.3f} s). Check the markers there (swapped or misplaced "
+                        "labels, a segment with too few markers)."
+                    ),
+                }
+            )
+        else:  # coordinate_at_bound
+            rows.append(
+                {
+                    **base,
+                    "check": "coordinate_at_bound",
+                    "marker": None,
+                    "segment": r.names,
+                    "value": r.fraction,
+                    "unit": "fraction",
+                    "threshold": opts.max_at_bound_fraction,
+                    "message": (
+                        f"{where}: {r.names} rests {r.detail} in {100.0 * r.fraction:.0f} % of the frames. "
+                        "The model may not match the subject or the markers: check the scaling, the "
+                        "marker offsets and the coordinate's range."
+                    ),
+                }
+            )
+    return e[cols].reset_index(drop=True), _flags(rows)

@@ -159,7 +159,8 @@ def _all_statuses(toy):
     mask = torch.ones(2, 30, len(toy.markers), dtype=torch.bool)
     mask[0, :4, 2:] = False
     frames = torch.tensor([30, 22])
-    return solve_ik(toy, y, mask, frames=frames, options=IKOptions(max_iterations=4, rescue=False))
+    opts = IKOptions(max_iterations=4, rescue=False, robust=False)  # no stage re-solves a frame
+    return solve_ik(toy, y, mask, frames=frames, options=opts)
 
 
 def test_status_codes_round_trip_through_result_tables_and_files(toy, tmp_path):
