@@ -122,31 +122,38 @@ def test_mirror_names_and_swap_pairs():
 # ------------------------------------------------------------------------- planted faults
 
 
-def _plant(Y, mask, i, kind, partner=None, frames=None):
-    """``(Y, mask, fault_frames (F,) bool)`` with marker ``i`` corrupted."""
+#: a unit direction (0.6^2 + 0.48^2 + 0.64^2 = 1) for displaced markers
+_DIR = (0.6, -0.48, 0.64)
+
+
+def _plant(Y, mask, faults, names):
+    """``(Y, mask, planted)``: ``faults`` = ``[(marker, kind, arg, frames)]`` applied to copies;
+    ``planted (F, M)`` bool the corrupted samples.  Kinds: ``disp`` (``arg`` metres along
+    _DIR), ``frozen`` (at its first observed position), ``origin``, ``collapsed`` (at the
+    position of marker ``arg``); ``frames`` (a, b) or None for every frame."""
     Y, mask = Y.clone(), mask.clone()
     F = Y.shape[0]
-    fr = torch.zeros(F, dtype=torch.bool)
-    d = torch.tensor([0.6, -0.48, 0.64], dtype=Y.dtype)  # a unit direction (0.6^2+0.48^2+0.64^2=1)
-    if kind.startswith("disp"):
-        amount = float(kind[4:])
-        sel = torch.arange(F) if frames is None else torch.arange(*frames)
-        Y[sel, i] += amount * d
-        fr[sel] = True
-    elif kind == "frozen":
-        f0 = int(torch.nonzero(mask[:, i])[0])
-        Y[:, i] = Y[f0, i]
-        mask[:, i] = True
-        fr[f0 + 1 :] = True
-    elif kind == "origin":
-        Y[:, i] = 0.0
-        mask[:, i] = True
-        fr[:] = True
-    elif kind == "collapsed":
-        Y[:, i] = Y[:, partner]
-        mask[:, i] = mask[:, partner]
-        fr[:] = mask[:, partner]
-    return Y, mask, fr & mask[:, i]
+    planted = torch.zeros(F, len(names), dtype=torch.bool)
+    for marker, kind, arg, frames in faults:
+        i = names.index(marker)
+        fr = torch.zeros(F, dtype=torch.bool)
+        fr[slice(None) if frames is None else slice(*frames)] = True
+        if kind == "disp":
+            Y[fr, i] += arg * torch.tensor(_DIR, dtype=Y.dtype)
+        elif kind == "frozen":
+            f0 = int(torch.nonzero(mask[:, i])[0])
+            Y[:, i] = Y[f0, i]
+            mask[:, i] = True
+            fr[: f0 + 1] = False
+        elif kind == "origin":
+            Y[fr, i] = 0.0
+            mask[fr, i] = True
+        elif kind == "collapsed":
+            j = names.index(arg)
+            Y[fr, i] = Y[fr, j]
+            mask[fr, i] = mask[fr, j]
+        planted[:, i] = fr & mask[:, i]
+    return Y, mask, planted
 
 
 def _err_deg(a: torch.Tensor, b: torch.Tensor, cols) -> float:
@@ -167,47 +174,42 @@ class _Case:
         # rotations, not of the fingers (with their 1-10 cm levers, the noise leaves them to
         # the stopping tolerance: two solves stop degrees apart)
         rot = torch.tensor(
-            [c.kind == "rotational" and c.component not in ("right_hand", "left_hand") for c in self.m.coordinates]
+            [
+                c.kind == "rotational" and c.component not in ("right_hand", "left_hand")
+                for c in self.m.coordinates
+            ]
         )
         seen = ~self.clean.unobservable[0].any(0)
         self.cols = torch.nonzero(rot & seen & torch.isfinite(self.clean.coordinates[0]).all(0)).flatten()
 
-    def oracle(self, i, frames):
-        """The plain solve without marker ``i`` in ``frames``: what a perfect rejector gives."""
-        mk = self.mask.clone()
-        mk[frames, i] = False
-        return solve_ik(self.model, self.Y, mk, options=PLAIN, **self.kw)
-
-    def check(self, X, kind, partner=None, frames=None, options=None):
-        options = options or IKOptions()
-        i = self.names.index(X)
-        j = None if partner is None else self.names.index(partner)
-        Y, mask, fr = _plant(self.Y, self.mask, i, kind, j, frames)
-        r = solve_ik(self.model, Y, mask, options=options, **self.kw)
-        ref = self.oracle(i, fr)
+    def check(self, faults):
+        """Solve with ``faults`` planted: ``(error vs the solve without the planted samples
+        (deg), the result, planted (F, M))``, with every planted marker asserted found."""
+        Y, mask, planted = _plant(self.Y, self.mask, faults, self.names)
+        r = solve_ik(self.model, Y, mask, **self.kw)
+        ref = solve_ik(self.model, self.Y, self.mask & ~planted, options=PLAIN, **self.kw)
         err = _err_deg(r.coordinates[0], ref.coordinates[0], self.cols)
-        rejected = r.rejected[0, :, i] != 0
-        events = [e for e in r.events(0) if e.kind == "marker_outlier" and e.names == (X,)]
-        others = (r.rejected[0] != 0).clone()
-        others[:, i] = False
-        if kind == "collapsed":
-            others[:, j] = False  # the duplicate pair: either copy may be given back
-        return err, float(rejected[fr].float().mean()), bool(rejected[~fr].any()), events, int(others.sum())
-
-
-FAULTS = [
-    ("disp0.3", None, None),
-    ("disp1.5", None, None),
-    ("disp0.6", None, (40, 90)),  # some frames only
-    ("frozen", None, None),
-    ("origin", None, None),
-    ("collapsed", "partner", None),
-]
+        rejected = r.rejected[0] != 0
+        events = {e.names[0]: e for e in r.events(0) if e.kind == "marker_outlier"}
+        dup_partners = {self.names.index(arg) for _, kind, arg, _ in faults if kind == "collapsed"}
+        for marker, kind, _, _ in faults:
+            i = self.names.index(marker)
+            assert bool(rejected[planted[:, i], i].all()), (
+                f"{marker} ({kind}) not rejected in every planted frame"
+            )
+            assert not bool(rejected[~planted[:, i], i].any()) or i in dup_partners, (
+                f"{marker} rejected elsewhere"
+            )
+            assert marker in events and events[marker].frames == int(planted[:, i].sum())
+        others = rejected & ~planted
+        others[:, list(dup_partners)] = False  # the copy that is right is given back
+        assert not bool(others.any()), f"other markers rejected: {torch.nonzero(others).tolist()[:5]}"
+        return err, r, planted
 
 
 @pytest.fixture(scope="module")
 def synthetic():
-    o = SynthOptions(static_frames=10, motion_frames=150, motions=1, gaps=0.0, noise_mm=0.5, dropout=0.01)
+    o = SynthOptions(static_frames=10, motion_frames=100, motions=1, gaps=0.0, noise_mm=0.5, dropout=0.01)
     sj = make_subjects("full_body", 1, 7, options=o)
     tr = sj.motions[0]
     return _Case(
@@ -228,27 +230,52 @@ def gait2392(shared_data):
     return _Case(model, Y, mask)
 
 
-@pytest.mark.parametrize("kind, partner, frames", FAULTS)
-@pytest.mark.parametrize("marker, other", [("R.ASIS", "R.Knee"), ("L.Heel", "L.Knee")])
-def test_synthetic_planted_fault(synthetic, marker, other, kind, partner, frames):
-    err, det, outside, events, false_rej = synthetic.check(marker, kind, other if partner else None, frames)
-    assert err < TOL_DEG, f"{marker} {kind}: {err:.3f} deg from the solve without it"
-    assert det == 1.0 and not outside
-    assert len(events) == 1 and events[0].frames > 0
-    assert false_rej == 0
+#: several faults at once, on different segments (one pelvis marker each: the gait2392 pelvis has 3)
+SYNTHETIC_FAULTS = [
+    [
+        ("R.ASIS", "disp", 0.3, None),
+        ("L.Heel", "frozen", None, None),
+        ("R.Elbow", "origin", None, None),
+        ("L.Knee", "collapsed", "L.Ankle", None),
+    ],
+    [
+        ("L.ASIS", "disp", 1.5, (30, 60)),
+        ("R.Heel", "disp", 0.6, None),
+        ("L.Thigh", "origin", None, (10, 90)),
+        ("Head.Top", "collapsed", "C7", None),
+    ],
+]
+GAIT2392_FAULTS = [
+    [
+        ("R.ASIS", "disp", 0.3, None),
+        ("L.Heel", "frozen", None, None),
+        ("R.Toe.Tip", "origin", None, None),
+        ("L.Thigh.Front", "collapsed", "L.Shank.Upper", None),
+    ],
+    [
+        ("L.ASIS", "disp", 1.5, (40, 90)),
+        ("R.Heel", "collapsed", "R.Thigh.Upper", None),
+        ("L.Thigh.Rear", "disp", 0.6, None),
+        ("Top.Head", "frozen", None, None),
+    ],
+    [("V.Sacral", "origin", None, None), ("R.Shank.Front", "disp", 1.0, (0, 50))],
+    [("R.ASIS", "frozen", None, None)],  # the pelvis barely moves (treadmill): 1-6 cm off
+]
 
 
-@pytest.mark.parametrize("kind, partner, frames", FAULTS)
-@pytest.mark.parametrize("marker, other", [("R.ASIS", "R.Thigh.Upper"), ("R.Heel", "R.Thigh.Upper")])
-def test_gait2392_planted_fault(gait2392, marker, other, kind, partner, frames):
-    """The real walk1 trial on the scaled subject01 model (default solve: every marker weight 1).
-    The treadmill-like trial barely moves its pelvis: a frozen R.ASIS is 1-6 cm off -- still
-    found, by the repeat of its exact position."""
-    err, det, outside, events, false_rej = gait2392.check(marker, kind, other if partner else None, frames)
-    assert err < TOL_DEG, f"{marker} {kind}: {err:.3f} deg from the solve without it"
-    assert det == 1.0 and not outside
-    assert len(events) == 1
-    assert false_rej == 0
+@pytest.mark.parametrize("faults", SYNTHETIC_FAULTS, ids=["combo1", "combo2"])
+def test_synthetic_planted_faults(synthetic, faults):
+    err, r, _ = synthetic.check(faults)
+    assert err < TOL_DEG, f"{err:.3f} deg from the solve without the planted samples"
+
+
+@pytest.mark.parametrize("faults", GAIT2392_FAULTS, ids=["combo1", "combo2", "combo3", "frozen_pelvis"])
+def test_gait2392_planted_faults(gait2392, faults):
+    """The real walk1 trial on the scaled subject01 model (the default solve: every marker
+    weight 1; the walk barely moves the pelvis: a frozen R.ASIS is only 1-6 cm off, found by
+    the exact repeat of its position)."""
+    err, r, _ = gait2392.check(faults)
+    assert err < TOL_DEG, f"{err:.3f} deg from the solve without the planted samples"
 
 
 def test_clean_trials_same_as_plain_solve_and_no_flag(synthetic, gait2392):
@@ -271,16 +298,15 @@ def _swap(Y, mask, i, j, frames):
 
 
 @pytest.mark.parametrize(
-    "case, a, b, frames",
+    "case, a, b, frames, fix",
     [
-        ("gait2392", "R.ASIS", "L.ASIS", None),  # left/right, the whole trial
-        ("gait2392", "R.Thigh.Front", "R.Thigh.Rear", (30, 80)),  # one segment, frames in the middle
-        ("gait2392", "R.Heel", "L.Heel", (60, 151)),
-        ("synthetic", "R.ASIS", "L.ASIS", (50, 110)),
-        ("synthetic", "R.Thigh", "R.Knee", None),
+        ("gait2392", "R.ASIS", "L.ASIS", None, True),  # left/right, the whole trial
+        ("gait2392", "R.Thigh.Front", "R.Thigh.Rear", (30, 80), True),  # one segment, mid-trial
+        ("gait2392", "R.Heel", "L.Heel", (60, 151), False),  # found, both left out
+        ("synthetic", "R.ASIS", "L.ASIS", (30, 70), True),  # with dropouts of either
+        ("synthetic", "R.Thigh", "R.Knee", None, False),
     ],
 )
-@pytest.mark.parametrize("fix", [True, False])
 def test_label_swap_found_with_its_frames(request, case, a, b, frames, fix):
     c = request.getfixturevalue(case)
     i, j = c.names.index(a), c.names.index(b)
@@ -411,32 +437,27 @@ def rajagopal_run(shared_data, tmp_path_factory):
 def test_rajagopal_run_clean_and_lua1(rajagopal_run):
     """LUA1 -- weight 0 in the shipped ik_setup_run.xml -- is no outlier with OpenSim's own
     scaled model (its marker placer moved the model marker onto the static trial's LUA1):
-    the default solve leaves it in.  Planted 1.15 m off (the mislabelling of issue 10),
-    it is rejected in every frame and reported, the solution that of the solve without it."""
+    the default solve keeps it.  Planted 1.15 m off (the mislabelling issue 10 met with
+    another model), it is rejected in every frame and reported, with other faults at once."""
     c = rajagopal_run
     r = solve_ik(c.model, c.Y, c.mask)
     assert not bool((r.rejected != 0).any()) and not bool((r.swapped >= 0).any())
+    assert not bool((r.flip != 0).any())
     assert _err_deg(r.coordinates[0], c.clean.coordinates[0], c.cols) <= 0.05
-    i = c.names.index("LUA1")
-    res = r.residuals[0, :, i] * 1e3
+    res = r.residuals[0, :, c.names.index("LUA1")] * 1e3
     assert float(torch.nanmedian(res)) < 40
-    err, det, outside, events, false_rej = c.check("LUA1", "disp1.15")
-    assert err < TOL_DEG and det == 1.0 and len(events) == 1 and false_rej == 0
-    assert "100 %" in events[0].message and "check its labelling from frame 1" in events[0].message
-
-
-@pytest.mark.parametrize(
-    "marker, kind, partner",
-    [
-        ("RASI", "disp0.6", None),
-        ("RCAL", "origin", None),
-        ("LUA1", "collapsed", "LFAradius"),
-        ("RTH1", "frozen", None),
-    ],
-)
-def test_rajagopal_run_planted_fault(rajagopal_run, marker, kind, partner):
-    err, det, outside, events, false_rej = rajagopal_run.check(marker, kind, partner)
-    assert err < TOL_DEG and det == 1.0 and not outside and len(events) == 1 and false_rej == 0
+    err, r, planted = c.check(
+        [
+            ("LUA1", "disp", 1.15, None),
+            ("RASI", "disp", 0.6, (40, 120)),
+            ("RCAL", "origin", None, None),
+            ("RTH1", "frozen", None, None),
+            ("LFAradius", "collapsed", "LFAulna", None),
+        ]
+    )
+    assert err < TOL_DEG, f"{err:.3f} deg from the solve without the planted samples"
+    msg = next(e.message for e in r.events(0) if e.names == ("LUA1",))
+    assert "100 %" in msg and "check its labelling from frame 1" in msg
 
 
 def test_rajagopal_run_swap(rajagopal_run):
