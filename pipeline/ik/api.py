@@ -3,18 +3,24 @@
 :func:`solve_ik` is a list of stages over the B = S x F rows (``docs/ik.md``):
 
 1. :func:`_prepare` -- validate the inputs and resolve everything per subject once
-   (weights, free coordinates, fallback drivers, coordinate tasks, chunk size) into an
-   :class:`_IKProblem`; its ``frame_batch(idx)`` gathers any set of rows as a
-   :class:`~pipeline.ik.frames.FrameBatch` (zero-filled targets, per-frame weights).
+   (weights, free coordinates, fallback drivers, coordinate tasks, chunk size, the data
+   faults of the samples) into an :class:`_IKProblem`; its ``frame_batch(idx)`` gathers any
+   set of rows as a :class:`~pipeline.ik.frames.FrameBatch` (zero-filled targets, per-frame
+   weights without the rejected samples, swapped labels exchanged).
 2. :func:`_cold_pass` -- every real frame from its closed-form start (:func:`initial_guess`).
-3. :func:`_warm_pass` (``warm_start``) -- again from the previous frame's solution.
-4. :func:`_rescue` (``rescue``) -- frames far worse than their trial, from the
+3. :func:`_robust_pass` (``robust``) -- frames with a marker beyond the outlier threshold:
+   IRLS, rejection, re-solve (docs/ik.md "Outlier-robust solve").
+4. :func:`_swap_pass` (``detect_swaps``) -- label swaps tested where two markers are high together.
+5. :func:`_warm_pass` (``warm_start``) -- again from the previous frame's solution.
+6. :func:`_rescue` (``rescue``) -- frames far worse than their trial, from the
    neighbours' solutions and from the anatomical zero pose.
-5. :func:`_residuals` -- per-marker distances at the solutions.
-6. :func:`_result` -- the :class:`IKResult` (S, F, ...) with its warnings.
+7. :func:`_flip_pass` (``flips``) -- wrap-around unwrapped; frames at a jump re-solved from
+   their neighbours, stretches in another basin repaired from their ends.
+8. :func:`_residuals` -- per-marker distances at the solutions.
+9. :func:`_result` -- the :class:`IKResult` (S, F, ...) with its warnings.
 
-Passes 3 and 4 keep a new solution only where it beats the current one
-(:meth:`_Solutions.keep_better`).
+Passes 5-7 keep a new solution only where it beats the current one
+(:meth:`_Solutions.keep_better`, :func:`_preferred`).
 """
 
 from __future__ import annotations
@@ -81,9 +87,20 @@ _SAME_COST_RTOL = 1e-6
 #: they are not different branches: the convergence tolerance is ~1e-5 rad per coordinate
 _SAME_BRANCH_RAD = 0.02
 #: rounds of the flip stage: each re-solves the frames next to a jump from their neighbours,
-#: so a flipped stretch of frames is repaired from both ends, two frames per round
+#: so a stretch of frames in another basin is repaired from both ends
 _FLIP_ROUNDS = 50
-#: a trial with jumps in more than this fraction of its frames is not repaired frame by frame
+#: ... and from every frame whose cost fell by more than ``_FRONT_GAIN`` the ``_FRONT_WINDOW``
+#: frames beyond it (away from the neighbour it was re-solved from) from its new solution,
+#: round by round: a long stretch is repaired from its ends in a few rounds (Plug-in-Gait
+#: motion on full_body, the left forearm in the other pronation basin over most of the
+#: trial).  Another basin costs more by percents (10 % in the Rajagopal walk case below);
+#: re-solving in a flat valley, e.g. an unmarked forearm rotation, lowers the cost by tenths
+#: of a percent round after round, which must not carry a front on
+_FRONT_WINDOW = 32
+_FRONT_GAIN = 0.01
+#: a trial with jumps in more than this fraction of its frames is not repaired frame by
+#: frame: those frames are not a motion sampled in time (independent poses, a frame rate far
+#: too low for the motion), neighbours mean nothing
 _MAX_SPIKE_FRACTION = 0.2
 #: LM iterations of the cold pass at most when the robust stage follows (clean frames
 #: converge in 3-7; the robust stage re-solves the others from their iterate)
@@ -1003,18 +1020,77 @@ def _spikes(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float) -> t
     return out
 
 
+def _re_solve(
+    p: _IKProblem, sol: _Solutions, rows: torch.Tensor, starts: torch.Tensor, thr: float, fixed: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Re-solve ``rows`` from the solutions of ``starts`` (one row each); a re-solution that
+    converged and is preferred (:func:`_preferred`: lower cost, or the same minimum in the
+    better branch) and differs from the current one (``_SAME_BRANCH_RAD``) is kept; rows
+    whose solution moved by more than ``thr`` (rad) in an observable rotation are marked in
+    ``fixed (B,)`` (a flip repaired).  Returns ``(kept rows, the kept rows whose cost fell
+    by more than _FRONT_GAIN)``: another basin left, a front goes on from them."""
+    kept, gained = [], []
+    for a, sel in p.chunks(rows):
+        src = starts[a : a + sel.numel()]
+        out = _solve(p, p.frame_batch(sel, sol), sol.q[src])
+        seen = p.rotational & ~sol.unobservable[sel] & ~sol._unobservable(p, sel, out.observable)
+        moved = torch.where(seen, (out.q - sol.q[sel]).abs(), torch.zeros((), dtype=p.dtype)).amax(-1)
+        good = (out.status == Status.CONVERGED) & (moved > _SAME_BRANCH_RAD)
+        good &= _preferred(p, out.cost, out.q, sol.cost[sel], sol.q[sel], seen)
+        if not bool(good.any()):
+            continue
+        rows_g = sel[good]
+        gain = out.cost[good] < sol.cost[rows_g] * (1 - _FRONT_GAIN)
+        sol.q[rows_g], sol.cost[rows_g] = out.q[good], out.cost[good]
+        sol.iterations[rows_g] += out.iterations[good]
+        sol.status[rows_g] = out.status[good]
+        sol.unobservable[rows_g] = sol._unobservable(p, rows_g, out.observable[good])
+        fixed[rows_g] |= moved[good] > thr
+        kept.append(rows_g)
+        gained.append(rows_g[gain])
+    if not kept:
+        return rows[:0], rows[:0]
+    return torch.cat(kept), torch.cat(gained)
+
+
+def _beyond(
+    p: _IKProblem, sol: _Solutions, front: torch.Tensor, step: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rows up to ``_FRONT_WINDOW`` frames after (``step`` +1) or before (-1) the ``front``
+    rows in the same trial, not in the front themselves, each with its start: the nearest
+    front row on that side.  ``(rows (n,), start (n,))``."""
+    c = torch.sort(front).values
+    k = torch.arange(1, _FRONT_WINDOW + 1)
+    cand = (c.unsqueeze(1) + step * k.unsqueeze(0)).flatten()
+    cand = torch.unique(cand[(cand >= 0) & (cand < p.B)])
+    cand = cand[p.real.reshape(p.B)[cand] & ~torch.isin(cand, c)]
+    cand = cand[sol.status[cand] != Status.TOO_FEW_MARKERS]
+    if not cand.numel():
+        return cand, cand
+    if step > 0:
+        at = torch.searchsorted(c, cand) - 1  # the last front row before
+        start, ok = c[at.clamp_min(0)], at >= 0
+    else:
+        at = torch.searchsorted(c, cand, right=True)  # the first front row after
+        start, ok = c[at.clamp_max(c.numel() - 1)], at < c.numel()
+    ok &= ((cand - start).abs() <= _FRONT_WINDOW) & (start // p.F == cand // p.F)
+    ok &= torch.isfinite(sol.q[start]).all(-1)
+    return cand[ok], start[ok]
+
+
 def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
-    """Wrap-around and flips (docs/ik.md "Flips and wrap-around"): periodic coordinates are
-    unwrapped; then, for up to ``_FLIP_ROUNDS`` rounds, the two frames at every jump above
-    ``flip_deg`` are re-solved from their neighbours' solutions and keep a re-solution that
-    is preferred (:func:`_preferred`: lower cost, or the same minimum in the better branch).
-    Frames changed are marked FLIP_FIXED; frames where a jump stays, FLIP_KEPT."""
+    """Wrap-around, flips and stretches in another basin (docs/ik.md "Flips, jumps and
+    wrap-around"): periodic coordinates are unwrapped; then, for up to ``_FLIP_ROUNDS``
+    rounds, the two frames at every jump above ``jump_deg`` are re-solved from their
+    neighbours' solutions (:func:`_re_solve`); from every frame whose cost fell by more than
+    ``_FRONT_GAIN`` a front of ``_FRONT_WINDOW`` frames on the side away from its start is
+    re-solved from its new solution, round by round while frames improve.  Frames whose
+    solution moved by more than ``jump_deg`` are marked FLIP_FIXED; frames where a jump above
+    ``flip_deg`` stays, FLIP_KEPT."""
     rows_of = [_trial_rows(p, s_) for s_ in range(p.S) if int(p.frames[s_]) > 1]
     _unwrap_pass(p, sol, rows_of)
-    thr = math.radians(p.options.flip_deg)
+    thr = math.radians(p.options.jump_deg)
     fixed = torch.zeros(p.B, dtype=torch.bool)
-    # a trial jumping in many frames is not a sequence with flips (unordered poses, a
-    # frame rate far too low for the motion): left as it is
     seq = [
         rows for rows in rows_of if float(_spikes(p, sol, rows, thr).float().mean()) <= _MAX_SPIKE_FRACTION
     ]
@@ -1028,35 +1104,28 @@ def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
             break
         cand_rows = torch.unique(torch.cat(cand))
         cand_rows = cand_rows[sol.status[cand_rows] != Status.TOO_FEW_MARKERS]
+        # a row improved from the frame before it repairs forwards, from the frame after it backwards
+        fronts: dict[int, torch.Tensor] = {}
         changed = False
-        for nb in (cand_rows - 1, cand_rows + 1):
+        for step, nb in ((1, cand_rows - 1), (-1, cand_rows + 1)):
             inside = (nb >= 0) & (nb < p.B) & (nb // p.F == cand_rows // p.F)
             inside &= (nb % p.F) < p.frames[(cand_rows // p.F)]
-            nbc = nb.clamp(0, p.B - 1)
-            ok = inside & torch.isfinite(sol.q[nbc]).all(-1)
-            if not bool(ok.any()):
-                continue
-            sel, src = cand_rows[ok], nbc[ok]
-            out = _solve(p, p.frame_batch(sel, sol), sol.q[src])
-            seen = p.rotational & ~sol.unobservable[sel] & ~sol._unobservable(p, sel, out.observable)
-            moved = torch.where(seen, (out.q - sol.q[sel]).abs(), torch.zeros((), dtype=p.dtype))
-            moved = moved.amax(-1) > _SAME_BRANCH_RAD
-            good = (out.status == Status.CONVERGED) & moved
-            good &= _preferred(p, out.cost, out.q, sol.cost[sel], sol.q[sel], seen)
-            if bool(good.any()):
-                rows_g = sel[good]
-                sol.q[rows_g], sol.cost[rows_g] = out.q[good], out.cost[good]
-                sol.iterations[rows_g] += out.iterations[good]
-                sol.status[rows_g] = out.status[good]
-                sol.unobservable[rows_g] = sol._unobservable(p, rows_g, out.observable[good])
-                fixed[rows_g] = True
-                changed = True
+            ok = inside & torch.isfinite(sol.q[nb.clamp(0, p.B - 1)]).all(-1)
+            kept, fronts[step] = _re_solve(p, sol, cand_rows[ok], nb[ok], thr, fixed)
+            changed |= bool(kept.numel())
         if not changed:
             break
+        for _ in range(_FLIP_ROUNDS):
+            if not any(f.numel() for f in fronts.values()):
+                break
+            for step, front in fronts.items():
+                r, st = _beyond(p, sol, front, step) if front.numel() else (front, front)
+                fronts[step] = _re_solve(p, sol, r, st, thr, fixed)[1] if r.numel() else front[:0]
         _unwrap_pass(p, sol, rows_of)
     sol.flip[fixed] = FLIP_FIXED
+    big = math.radians(p.options.flip_deg)
     for rows in rows_of:
-        sp = _spikes(p, sol, rows, thr)
+        sp = _spikes(p, sol, rows, big)
         sol.flip[rows[sp]] = FLIP_KEPT
     if bool(fixed.any()):
         log.info("ik: %d frame(s) re-solved from their neighbours to remove a flip", int(fixed.sum()))

@@ -163,11 +163,17 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
     )
     flips: bool = setting(
         True,
-        "unwrap periodic coordinates; re-solve frames whose joint angles jump by more than flip_deg "
-        "from their neighbours' solutions; report flips",
+        "unwrap periodic coordinates; re-solve frames whose joint angles jump by more than jump_deg "
+        "from their neighbours' solutions (a stretch in another basin from its ends); report flips",
+    )
+    jump_deg: float = setting(
+        30.0,
+        "a free rotation changing by more than this between frames (degrees) is re-solved from the "
+        "neighbours; a re-solution moving it by more than this is reported as a repaired flip",
+        gt=0.0,
     )
     flip_deg: float = setting(
-        90.0, "a rotation changing by more than this between frames is a jump (degrees)", gt=0.0
+        90.0, "a jump larger than this (degrees) that stays after the re-solve is reported", gt=0.0
     )
 
     @property

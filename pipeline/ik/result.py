@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -146,6 +147,31 @@ class IKResult:
         """The :class:`~pipeline.ik.events.IKEvent` s of one subject row."""
         s = self.subject_names.index(subject) if isinstance(subject, str) else int(subject)
         return trial_events(self, s)
+
+    def select_markers(self, index, names=None) -> IKResult:
+        """The result restricted to (and ordered as) the markers ``index (M',)`` (e.g. one
+        subject's own markers, :meth:`pipeline.static.ScaledSubjects.own_marker_index`),
+        optionally renamed to ``names`` (one per kept marker).  RMS and costs are
+        unchanged (the dropped markers had no weight for that subject); the per-marker
+        robust arrays (rejected, swapped, source) are restricted too, their marker indices
+        renumbered (-1 where the partner was dropped)."""
+        k = torch.as_tensor(np.asarray(index, dtype=np.int64))
+        kept = tuple(self.marker_names[i] for i in k.tolist())
+        new_of = torch.full((len(self.marker_names) + 1,), -1, dtype=torch.long)
+        new_of[k] = torch.arange(k.numel())
+
+        def renumber(t: torch.Tensor) -> torch.Tensor:
+            sel = t[..., k].long()
+            return torch.where(sel >= 0, new_of[sel.clamp_min(0)], sel).to(t.dtype)
+
+        return dataclasses.replace(
+            self,
+            residuals=self.residuals[..., k],
+            rejected=self.rejected[..., k],
+            swapped=renumber(self.swapped),
+            source=renumber(self.source),
+            marker_names=tuple(names) if names is not None else kept,
+        )
 
     def to_frame(self, subject: int | str = 0, *, degrees: bool = True):
         """pandas DataFrame for one subject: time, coordinates (deg for rotations), rms/max (mm),
