@@ -102,6 +102,11 @@ _FRONT_GAIN = 0.01
 #: frame: those frames are not a motion sampled in time (independent poses, a frame rate far
 #: too low for the motion), neighbours mean nothing
 _MAX_SPIKE_FRACTION = 0.2
+#: rotations whose markers are nearer their joint than this (m: fingers, toes, the hand's
+#: carpometacarpal joints; wrists and ankles have 0.16-0.2 m on full_body) are not judged
+#: for jumps: with 1-10 cm levers, noise and dropouts move them by tens of degrees from
+#: frame to frame (synthetic full_body, 20 % dropouts: dip/pip flexions 40-67 deg)
+_MIN_LEVER = 0.15
 #: LM iterations of the cold pass at most when the robust stage follows (clean frames
 #: converge in 3-7; the robust stage re-solves the others from their iterate)
 _COLD_ITERATIONS = 15
@@ -1003,9 +1008,30 @@ def _unwrap_pass(p: _IKProblem, sol: _Solutions, rows_of: list[torch.Tensor]) ->
             sol.wrapped[rows] |= moved
 
 
-def _spikes(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float) -> torch.Tensor:
+def _levers(p: _IKProblem) -> torch.Tensor:
+    """``(S, C)`` lever of each coordinate (m): the largest distance, at the default pose of
+    each subject, from the origin of a step the coordinate drives to a marker that step's
+    joint moves (0 for coordinates that move no marker)."""
+    C, K = p.cm.n_coords, p.cm.step_coord.numel()
+    q0 = p.cm.coord_default.to(p.dtype).expand(p.S, -1)
+    fb = p.frame_batch(torch.arange(p.S) * p.F)  # one row per subject: its scale and offsets
+    ps = pose(p.cm, q0, fb.scale, fb.offsets, fb.drivers, twists=True)
+    assert ps.o is not None
+    moved = p.cm.subtree[p.cm.marker_seg][:, p.cm.step_joint]  # (M, K): step k moves marker m
+    dist = (ps.x.unsqueeze(2) - ps.o.unsqueeze(1)).norm(dim=-1)  # (S, M, K)
+    step_lever = torch.where(moved, dist, torch.zeros((), dtype=p.dtype)).amax(1)  # (S, K)
+    lever = torch.zeros(p.S, C + 1, dtype=p.dtype)
+    sc = torch.where(p.cm.step_coord >= 0, p.cm.step_coord, C)
+    lever.scatter_reduce_(1, sc.expand(p.S, K), step_lever, reduce="amax")
+    return lever[:, :C]
+
+
+def _spikes(
+    p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float, levers: torch.Tensor
+) -> torch.Tensor:
     """``(n,)`` bool: frames of one trial (``rows``) whose free, observable rotational
-    coordinates changed by more than ``thr`` (rad) from the previous solved frame."""
+    coordinates with a lever (``levers (S, C)``, :func:`_levers`) of at least ``_MIN_LEVER`` changed by more than ``thr`` (rad)
+    from the previous solved frame."""
     q = sol.q[rows]
     ok = torch.isfinite(q).all(-1)
     out = torch.zeros(rows.numel(), dtype=torch.bool)
@@ -1013,7 +1039,8 @@ def _spikes(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float) -> t
     if idx.numel() < 2:
         return out
     a, b = idx[:-1], idx[1:]
-    cols = p.rotational & p.free[p.subject[rows[0]]]
+    s_ = p.subject[rows[0]]
+    cols = p.rotational & p.free[s_] & (levers[s_] >= _MIN_LEVER)
     valid = cols & ~sol.unobservable[rows[a]] & ~sol.unobservable[rows[b]]
     d = torch.where(valid, (q[b] - q[a]).abs(), torch.zeros((), dtype=p.dtype)).amax(-1)
     out[b] = d > thr
@@ -1021,12 +1048,19 @@ def _spikes(p: _IKProblem, sol: _Solutions, rows: torch.Tensor, thr: float) -> t
 
 
 def _re_solve(
-    p: _IKProblem, sol: _Solutions, rows: torch.Tensor, starts: torch.Tensor, thr: float, fixed: torch.Tensor
+    p: _IKProblem,
+    sol: _Solutions,
+    rows: torch.Tensor,
+    starts: torch.Tensor,
+    thr: float,
+    fixed: torch.Tensor,
+    levers: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Re-solve ``rows`` from the solutions of ``starts`` (one row each); a re-solution that
     converged and is preferred (:func:`_preferred`: lower cost, or the same minimum in the
     better branch) and differs from the current one (``_SAME_BRANCH_RAD``) is kept; rows
-    whose solution moved by more than ``thr`` (rad) in an observable rotation are marked in
+    whose solution moved by more than ``thr`` (rad) in an observable rotation with a lever of at
+    least ``_MIN_LEVER`` (``levers (S, C)``) are marked in
     ``fixed (B,)`` (a flip repaired).  Returns ``(kept rows, the kept rows whose cost fell
     by more than _FRONT_GAIN)``: another basin left, a front goes on from them."""
     kept, gained = [], []
@@ -1035,6 +1069,8 @@ def _re_solve(
         out = _solve(p, p.frame_batch(sel, sol), sol.q[src])
         seen = p.rotational & ~sol.unobservable[sel] & ~sol._unobservable(p, sel, out.observable)
         moved = torch.where(seen, (out.q - sol.q[sel]).abs(), torch.zeros((), dtype=p.dtype)).amax(-1)
+        judged = seen & (levers[p.subject[sel]] >= _MIN_LEVER)
+        big = torch.where(judged, (out.q - sol.q[sel]).abs(), torch.zeros((), dtype=p.dtype)).amax(-1) > thr
         good = (out.status == Status.CONVERGED) & (moved > _SAME_BRANCH_RAD)
         good &= _preferred(p, out.cost, out.q, sol.cost[sel], sol.q[sel], seen)
         if not bool(good.any()):
@@ -1045,7 +1081,7 @@ def _re_solve(
         sol.iterations[rows_g] += out.iterations[good]
         sol.status[rows_g] = out.status[good]
         sol.unobservable[rows_g] = sol._unobservable(p, rows_g, out.observable[good])
-        fixed[rows_g] |= moved[good] > thr
+        fixed[rows_g] |= big[good]
         kept.append(rows_g)
         gained.append(rows_g[gain])
     if not kept:
@@ -1089,15 +1125,20 @@ def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
     ``flip_deg`` stays, FLIP_KEPT."""
     rows_of = [_trial_rows(p, s_) for s_ in range(p.S) if int(p.frames[s_]) > 1]
     _unwrap_pass(p, sol, rows_of)
+    if not rows_of:
+        return
     thr = math.radians(p.options.jump_deg)
+    levers = _levers(p)
     fixed = torch.zeros(p.B, dtype=torch.bool)
     seq = [
-        rows for rows in rows_of if float(_spikes(p, sol, rows, thr).float().mean()) <= _MAX_SPIKE_FRACTION
+        rows
+        for rows in rows_of
+        if float(_spikes(p, sol, rows, thr, levers).float().mean()) <= _MAX_SPIKE_FRACTION
     ]
     for _ in range(_FLIP_ROUNDS):
         cand = []
         for rows in seq:
-            sp = torch.nonzero(_spikes(p, sol, rows, thr)).flatten()
+            sp = torch.nonzero(_spikes(p, sol, rows, thr, levers)).flatten()
             if sp.numel():
                 cand.append(torch.cat([rows[sp], rows[sp - 1]]))
         if not cand:
@@ -1111,7 +1152,7 @@ def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
             inside = (nb >= 0) & (nb < p.B) & (nb // p.F == cand_rows // p.F)
             inside &= (nb % p.F) < p.frames[(cand_rows // p.F)]
             ok = inside & torch.isfinite(sol.q[nb.clamp(0, p.B - 1)]).all(-1)
-            kept, fronts[step] = _re_solve(p, sol, cand_rows[ok], nb[ok], thr, fixed)
+            kept, fronts[step] = _re_solve(p, sol, cand_rows[ok], nb[ok], thr, fixed, levers)
             changed |= bool(kept.numel())
         if not changed:
             break
@@ -1120,12 +1161,12 @@ def _flip_pass(p: _IKProblem, sol: _Solutions) -> None:
                 break
             for step, front in fronts.items():
                 r, st = _beyond(p, sol, front, step) if front.numel() else (front, front)
-                fronts[step] = _re_solve(p, sol, r, st, thr, fixed)[1] if r.numel() else front[:0]
+                fronts[step] = _re_solve(p, sol, r, st, thr, fixed, levers)[1] if r.numel() else front[:0]
         _unwrap_pass(p, sol, rows_of)
     sol.flip[fixed] = FLIP_FIXED
     big = math.radians(p.options.flip_deg)
     for rows in rows_of:
-        sp = _spikes(p, sol, rows, big)
+        sp = _spikes(p, sol, rows, big, levers)
         sol.flip[rows[sp]] = FLIP_KEPT
     if bool(fixed.any()):
         log.info("ik: %d frame(s) re-solved from their neighbours to remove a flip", int(fixed.sum()))

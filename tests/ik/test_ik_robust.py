@@ -5,7 +5,9 @@ planted marker in the planted frames* (the best any solver can do with the infor
 on gait2392, whose 3-marker pelvis and 3-marker thighs have 20 mm residuals, leaving out one
 marker alone moves the pelvis by up to 11 deg) and the planted marker must be reported --
 rejected in its frames, and in the trial's events.  Clean trials give no event but wraps and
-coordinates at a bound, and the same coordinates as the plain least-squares solve.
+coordinates at a bound, and the same coordinates as the plain least-squares solve.  Flips
+planted in a real trial: tests/ik/test_rescue_jumps.py; in a synthetic one:
+tests/ik/test_ik_synthetic.py (the arm over the head).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import math
 import pytest
 import torch
 
-import pipeline.ik.api as api
 from pipeline.ik import IKOptions, solve_ik
 from pipeline.ik.problem import targets_from_trial
 from pipeline.ik.robust import (
@@ -326,7 +327,8 @@ def test_label_swap_found_with_its_frames(request, case, a, b, frames, fix):
         assert _err_deg(r.coordinates[0], c.clean.coordinates[0], c.cols) < TOL_DEG
         assert bool((r.source[0, found, i] == j).all()) and bool((r.source[0, ~fr, i] == i).all())
     else:  # both left out of those frames
-        assert bool((r.rejected[0, fr][:, [i, j]] != 0).all())
+        seen = mask[fr][:, [i, j]]  # a missing sample is not rejected: there is none
+        assert bool(((r.rejected[0, fr][:, [i, j]] != 0) | ~seen).all())
         ref = solve_ik(
             c.model,
             c.Y,
@@ -338,36 +340,6 @@ def test_label_swap_found_with_its_frames(request, case, a, b, frames, fix):
 
 
 # ------------------------------------------------------------------------- flips and wraps
-
-
-def test_solution_flip_in_a_real_trial_is_re_solved(gait2392, monkeypatch):
-    """Frames 70-74 of walk1 start (and, plainly, end) in another minimum -- the right hip
-    rotated by 180 deg; the flip stage re-solves them from their neighbours and says so."""
-    c = gait2392
-    names = [x.name for x in c.m.coordinates]
-    orig = api.initial_guess
-
-    def flipped_start(*a, **k):
-        q, x = orig(*a, **k)
-        if k.get("chains", True) and q.shape[0] == c.Y.shape[0]:
-            q = q.clone()
-            q[70:75, names.index("hip_rotation_r")] += math.pi
-            q[70:75, names.index("hip_adduction_r")] *= -1
-        return q, x
-
-    monkeypatch.setattr(api, "initial_guess", flipped_start)
-    plain = solve_ik(c.model, c.Y, c.mask, options=dataclasses.replace(PLAIN, rescue=False))
-    bad = [
-        f
-        for f in range(c.Y.shape[0])
-        if _err_deg(plain.coordinates[0, f : f + 1], c.clean.coordinates[0, f : f + 1], c.cols) > 1
-    ]
-    assert bad and set(bad) <= set(range(70, 75))  # the planted local minima
-    r = solve_ik(c.model, c.Y, c.mask, options=IKOptions(rescue=False))
-    assert _err_deg(r.coordinates[0], c.clean.coordinates[0], c.cols) < 0.05
-    assert set(torch.nonzero(r.flip[0]).flatten().tolist()) == set(bad)
-    ev = [e for e in r.events(0) if e.kind == "flip"]
-    assert ev and all(e.fixed for e in ev) and min(e.first for e in ev) == min(bad)
 
 
 def test_wrap_around_is_unwrapped(synthetic):
@@ -389,7 +361,7 @@ def test_wrap_around_is_unwrapped(synthetic):
 
 
 def test_coordinate_resting_on_a_bound_is_reported(gait2392):
-    """Knee ranges narrowed to 0-5 deg: the knees rest on their upper bound in most frames."""
+    """Knee ranges narrowed to 0-5 deg: the knees rest on a bound in most frames."""
     c = gait2392
     coords = tuple(
         dataclasses.replace(x, range=(0.0, math.radians(5)), clamped=True)
@@ -401,7 +373,8 @@ def test_coordinate_resting_on_a_bound_is_reported(gait2392):
     r = solve_ik(model, c.Y, c.mask)
     ev = {e.names[0]: e for e in r.events(0) if e.kind == "coordinate_at_bound"}
     assert {"knee_angle_r", "knee_angle_l"} <= set(ev)
-    assert ev["knee_angle_r"].fraction > 0.5 and "upper bound (5.0 deg)" in ev["knee_angle_r"].detail
+    # gait2392's knee angle is negative in flexion: the flexed knees rest on the lower bound
+    assert ev["knee_angle_r"].fraction > 0.5 and "lower bound (0.0 deg)" in ev["knee_angle_r"].detail
     assert "knee_angle_r" in r.summary()["coordinates_at_bound"]
 
 

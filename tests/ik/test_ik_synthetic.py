@@ -289,10 +289,10 @@ def test_arms_down_frame_with_dropouts_fits_exactly(monkeypatch):
         return q, x
 
     monkeypatch.setattr(api, "initial_guess", arm_over_head)
-    plain = solve_ik(*args, **kw, options=IKOptions(rescue=False, flips=False))
+    plain = solve_ik(*args, **kw, options=IKOptions(robust=False, rescue=False, flips=False))
     assert float(plain.rms[0, 10]) > 5e-3  # the local minimum
-    # the flip stage alone finds it too: the arm jumps by > flip_deg into and out of frame 90
-    flipped = solve_ik(*args, **kw, options=IKOptions(rescue=False))
+    # the flip stage alone finds it too: the arm jumps by > jump_deg into and out of frame 90
+    flipped = solve_ik(*args, **kw, options=IKOptions(robust=False, rescue=False))
     assert float(flipped.rms[0, 10]) < 1e-6
     assert torch.nonzero(flipped.flip[0]).flatten().tolist() == [10]
     assert int(flipped.flip[0, 10]) == api.FLIP_FIXED

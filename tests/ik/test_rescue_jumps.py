@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from pipeline.ik import api
@@ -44,16 +45,25 @@ def _problem(shared_data):
     return model, p
 
 
-def test_a_stretch_in_another_basin_is_repaired(shared_data):
+@pytest.mark.parametrize(
+    "frames, change",
+    [
+        ((40, 56), {"knee_angle_r": ("add", -70.0), "hip_rotation_r": ("add", 40.0)}),
+        ((70, 75), {"hip_rotation_r": ("add", 180.0), "hip_adduction_r": ("mul", -1.0)}),  # a 180 deg flip
+    ],
+    ids=["stretch", "flip180"],
+)
+def test_a_stretch_in_another_basin_is_repaired(shared_data, frames, change):
     model, p = _problem(shared_data)
     sol = api._cold_pass(p, None)
     good_q, good_cost = sol.q.clone(), sol.cost.clone()
     api._flip_pass(p, sol)  # a clean trial: nothing changes
     assert torch.equal(sol.q, good_q) and not bool(sol.flip.any())
-    rows = torch.arange(40, 56)
+    rows = torch.arange(*frames)
     q_bad = good_q[rows].clone()
-    q_bad[:, model.coordinate_index["knee_angle_r"]] -= math.radians(70)
-    q_bad[:, model.coordinate_index["hip_rotation_r"]] += math.radians(40)
+    for name, (op, v) in change.items():
+        i = model.coordinate_index[name]
+        q_bad[:, i] = q_bad[:, i] + math.radians(v) if op == "add" else q_bad[:, i] * v
     fb = p.frame_batch(rows)
     at = api._solve(p, fb.replace(free=torch.zeros_like(fb.free)), q_bad)  # the cost at q_bad
     sol.q[rows], sol.cost[rows] = q_bad, at.cost
