@@ -296,9 +296,13 @@ def test_arms_down_frame_with_dropouts_fits_exactly(monkeypatch):
     assert float(flipped.rms[0, 10]) < 1e-6
     assert torch.nonzero(flipped.flip[0]).flatten().tolist() == [10]
     assert int(flipped.flip[0, 10]) == api.FLIP_FIXED
-    rescued = solve_ik(*args, **kw)
+    # the rescue alone, and the robust stage alone (a marker > 100 mm off: re-solved from the
+    # robust start), and all stages together
+    rescued = solve_ik(*args, **kw, options=IKOptions(robust=False, flips=False))
     assert float(rescued.rms[0, 10]) < 1e-6
     assert bool(rescued.init_disagreement[0, 10]) and int(rescued.init_disagreement.sum()) == 1
+    for opts in (IKOptions(rescue=False, flips=False), IKOptions()):
+        assert float(solve_ik(*args, **kw, options=opts).rms[0, 10]) < 1e-6
 
 
 def test_upper_arm_with_one_marker_starts_from_both_joint_centres():

@@ -71,5 +71,12 @@ def test_a_stretch_in_another_basin_is_repaired(shared_data, frames, change):
     api._flip_pass(p, sol)
     assert torch.allclose(sol.q[rows], good_q[rows], atol=1e-3)
     assert bool((sol.cost[rows] <= good_cost[rows] * (1 + 1e-6)).all())
-    # the repaired frames are reported, no other
-    assert torch.nonzero(sol.flip == api.FLIP_FIXED).flatten().tolist() == rows.tolist()
+    # the repaired frames are reported; any other frame reported was moved (> jump_deg) to
+    # a solution of lower cost than its cold-pass one (the fronts beyond the repaired stretch
+    # found a better basin there: walk1 with the setup weights, frames 75-105 of flip180)
+    fixed = sol.flip == api.FLIP_FIXED
+    assert bool(fixed[rows].all())
+    others = fixed.clone()
+    others[rows] = False
+    assert bool((sol.cost[others] < good_cost[others]).all())
+    assert bool(((sol.q[others] - good_q[others]).abs().amax(-1) > math.radians(30)).all())
