@@ -619,6 +619,8 @@ def attach_markers(
         taken.add(unique)
         # the model's own offset (unscaled frame): the first attaching subject's, unscaled
         off = offsets[s, i] / scale[s, seg_ix[segment]]
-        extra.append(Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight * seg_w[segment]))
+        extra.append(
+            Marker(unique, segment, tuple(float(v) for v in off.tolist()), weight=weight * seg_w[segment])
+        )
     ext = dataclasses.replace(model, markers=model.markers + tuple(extra)) if extra else model
     return AttachResult(ext, M, columns, attached, offsets, tuple(tuple(x) for x in spelling), tuple(records))
