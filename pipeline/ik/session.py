@@ -62,6 +62,7 @@ class ScaledInputs(Protocol):
     def offsets(self) -> torch.Tensor: ...  # (S, M, 3)
     @property
     def free(self) -> torch.Tensor: ...  # (S, C) bool
+    def batch_columns(self, batch: SessionBatch) -> torch.Tensor: ...  # (S, M) long, -1 missing
 
 
 def solve_motions(

@@ -131,7 +131,7 @@ class Attachment:
         def num(v: float, nd: int = 4):
             return None if not math.isfinite(v) else round(float(v), nd)
 
-        out = {"name": self.name, "segment": self.segment, "how": self.how}
+        out: dict[str, object] = {"name": self.name, "segment": self.segment, "how": self.how}
         out.update(
             distance_m=num(self.distance),
             confidence=num(self.confidence, 3),
@@ -582,7 +582,7 @@ def attach_markers(
     keys: dict[tuple[int, str], int] = {}
     for recs in records:
         for a in recs:
-            if a.attached:
+            if a.segment is not None:
                 keys.setdefault((a.column, a.segment), len(keys))
     A, M = len(keys), len(model.markers)
     dt = mean.dtype
@@ -593,7 +593,7 @@ def attach_markers(
     first: dict[int, tuple[int, str]] = {}
     for s, recs in enumerate(records):
         for a in recs:
-            if not a.attached:
+            if a.segment is None:
                 continue
             i = keys[(a.column, a.segment)]
             g = seg_ix[a.segment]
