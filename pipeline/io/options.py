@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from ..core.config import Options, setting
+from .body_size import UNIT_CHOICES
 from .lab_frame import VERTICAL_CHOICES
 
 __all__ = ["SessionOptions", "PERSONAL_SOURCES"]
@@ -70,4 +71,13 @@ class SessionOptions(Options, section="session", doc="How session folders are re
         'lab up axis: "auto" (from the static trial\'s markers), "none", or "+x" ... "-z"; trials are '
         "rotated so that up is the models' +Y (pipeline/io/lab_frame.py)",
         choices=VERTICAL_CHOICES,
+    )
+    units: str = setting(
+        "auto",
+        'length units of the trials: "auto" (body sizes checked against human ranges; a trial whose '
+        "declared unit is impossible and one other unit fits is read in that unit, with an error-level "
+        'QC flag units_corrected), "trust" (the files\' units; an impossible one fails the session naming '
+        'the unit to set), or "mm"/"cm"/"m"/"in" (every trial is in that unit whatever it declares); '
+        "session.toml `units` overrides (pipeline/io/body_size.py)",
+        choices=UNIT_CHOICES,
     )

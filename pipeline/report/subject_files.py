@@ -29,11 +29,19 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..core.atomic import atomic_write, atomic_write_text
+from ..core.csv_safe import csv_safe
 from ..io.ik_files import safe_stem, unique_stems, write_ik_outputs
 from .rigidity import rigidity_table
 from .tables import ik_summary_table, missing_data_from_batch, subject_rows
 
-__all__ = ["write_static_outputs", "write_subject_outputs", "static_report_text", "STATIC_FILES", "CSV_FLOAT"]
+__all__ = [
+    "write_static_outputs",
+    "write_subject_outputs",
+    "motion_stems",
+    "static_report_text",
+    "STATIC_FILES",
+    "CSV_FLOAT",
+]
 
 #: fixed names of the per-subject static outputs (the scaled model adds <name>_scaled.osim/.toml)
 STATIC_FILES = (
@@ -58,7 +66,7 @@ _RESERVED = (
 
 
 def _csv(df, path: Path) -> Path:
-    return atomic_write(path, lambda p: df.to_csv(p, index=False, float_format=CSV_FLOAT))
+    return atomic_write(path, lambda p: csv_safe(df).to_csv(p, index=False, float_format=CSV_FLOAT))
 
 
 def _mm(v) -> str:
@@ -133,6 +141,15 @@ def write_static_outputs(
     return written
 
 
+def motion_stems(batch, s: int, name: str) -> tuple[list[int], list[str], list[str]]:
+    """``(slots, trials, stems)`` of subject ``s``'s motion trials: the motion slots it has, the
+    trial names (file stems) and the unique output stems its files are named by."""
+    slots = [t for t, tb in enumerate(batch.motions) if bool(tb.present[s])]
+    trials = [Path(batch.motions[t].paths[s]).stem for t in slots]
+    stems = unique_stems([(None, x) for x in trials], taken=_RESERVED + (f"{safe_stem(name)}_scaled",))
+    return slots, trials, stems
+
+
 def write_subject_outputs(
     scaled,
     ik_results: Sequence,
@@ -143,18 +160,19 @@ def write_subject_outputs(
     name: str | None = None,
     formats: Sequence[str] = ("mot",),
     reports: bool = True,
+    failed_trials: Sequence[tuple[str, str, str | None]] = (),
 ) -> list[Path]:
     """Static outputs, IK files per motion trial, ``ik_summary.csv`` and ``missing_data.csv``.
 
     ``ik_results[t]`` is the IKResult of motion slot t (rows = ``batch`` subjects); the
-    subject must have a static result (``scaled.ok[s]``).
+    subject must have a static result (``scaled.ok[s]``).  ``failed_trials``: ``(file,
+    reason, fix)`` of motion trials that could not be read (rows of ``ik_summary.csv``
+    with status ``failed``).
     """
     folder = Path(folder)
     name = safe_stem(name or scaled.subjects[s])
     written = write_static_outputs(scaled, s, folder, name=name, input_warnings=batch.warnings[s])
-    slots = [t for t, tb in enumerate(batch.motions) if bool(tb.present[s])]
-    trials = [Path(batch.motions[t].paths[s]).stem for t in slots]
-    stems = unique_stems([(None, x) for x in trials], taken=_RESERVED + (f"{name}_scaled",))
+    slots, trials, stems = motion_stems(batch, s, name)
     own = scaled.own_marker_index(s)  # this subject's markers only (not its batch mates' attached ones)
     own_names = scaled.markers(s)["name"].tolist()
     for t, stem in zip(slots, stems):
@@ -168,7 +186,8 @@ def write_subject_outputs(
         names[t] = Path(batch.motions[t].paths[s]).stem
         files[t] = Path(batch.motions[t].paths[s]).name
         stem_of[t] = stem
-    written.append(_csv(ik_summary_table(ik_results, s, names, files, stem_of), folder / "ik_summary.csv"))
+    summary = ik_summary_table(ik_results, s, names, files, stem_of, failed=failed_trials)
+    written.append(_csv(summary, folder / "ik_summary.csv"))
     written.append(_csv(missing_data_from_batch(batch, s), folder / "missing_data.csv"))
     written.append(_csv(rigidity_table(scaled, batch, s), folder / "rigidity.csv"))
     return written

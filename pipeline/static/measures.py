@@ -41,6 +41,7 @@ from enum import IntEnum
 
 import torch
 
+from ..core.reduce import ordered_sum
 from . import joint_centers as jc
 from .observed import Point, StaticObservations
 from .options import LIMB_METHODS
@@ -699,8 +700,8 @@ def _ankle(ctx: _Context, joint: str, side: _Side, enable: torch.Tensor):
     measured = jc.signed_angle(kl_xyz - knee_xyz, lat.xyz - xyz, knee_xyz - xyz) * side.sign  # (S, F+1)
     m_ok = valid & kl_valid & knee_valid
     n = m_ok[:, :-1].sum(1)
-    tt_measured = torch.where(
-        n > 0, (measured[:, :-1] * m_ok[:, :-1]).sum(1) / n.clamp_min(1), measured[:, -1]
+    tt_measured = torch.where(  # frame sum in frame order: independent of the batch's padding
+        n > 0, ordered_sum(measured[:, :-1] * m_ok[:, :-1], 1) / n.clamp_min(1), measured[:, -1]
     )
     is_med = code == AnkleMethod.PIG_MEDIAL
     tt = torch.where(is_med, tt_measured, pv(f"tibial_torsion_{sd}"))
@@ -825,9 +826,10 @@ def _average(name: str, xyz, valid, code, enable, F: int, notes: _Notes) -> _Ave
     fv = valid[:, :F]
     n = fv.sum(1)
     w = fv.to(dt).unsqueeze(-1)
-    mean = (xyz[:, :F] * w).sum(1) / n.clamp_min(1).unsqueeze(-1).to(dt)
+    # frame sums in frame order: independent of the batch's padding (core/reduce.py)
+    mean = ordered_sum(xyz[:, :F] * w, 1) / n.clamp_min(1).unsqueeze(-1).to(dt)
     d2 = ((xyz[:, :F] - mean.unsqueeze(1)) ** 2).sum(-1) * fv.to(dt)
-    sp = torch.sqrt(d2.sum(1) / n.clamp_min(1).to(dt))
+    sp = torch.sqrt(ordered_sum(d2, 1) / n.clamp_min(1).to(dt))
     avg_ok = valid[:, F]
     use_avg = (n == 0) & avg_ok
     ok = (n > 0) | avg_ok
