@@ -82,7 +82,7 @@ _COMPRESSION = "zstd"
 _COUNT = "1"  # dimensionless: counts, ratios, scale factors, z scores
 #: units of the known columns per table ("" = a label, a flag or text)
 UNITS: dict[str, dict[str, str]] = {
-    "angles": {"frame": "", "time": "s", "status": "", "rms": "mm"},
+    "angles": {"frame": "", "time": "s", "status": "", "rms": "mm", "rejected": _COUNT},
     "marker_errors": {"frame": "", "residual": "mm", "rejected": ""},
     "trials": {
         "frames": _COUNT,
@@ -92,12 +92,18 @@ UNITS: dict[str, dict[str, str]] = {
         "unobservable_coordinate_frames": _COUNT,
         "init_disagreements": _COUNT,
         "iterations_mean": _COUNT,
+        "rejected_samples": _COUNT,  # the robust IK's (docs/ik.md); *_frames by pattern
         "status": "",
         "error": "",
     },
     "scale_factors": {"sx": _COUNT, "sy": _COUNT, "sz": _COUNT},
     "joint_centers": {"spread": "m", "frames": _COUNT, "to_model": "m"},
-    "markers": {"static_residual": "m"},
+    "markers": {
+        "static_residual": "m",
+        "attach_distance": "m",  # static/attach.py: distance to the segment's bone
+        "attach_confidence": _COUNT,
+        "attach_rigidity": "m",
+    },
     "missing_data": {
         "frames": _COUNT,
         "rate": "Hz",

@@ -36,7 +36,13 @@ def _records(out):
 
 
 def _trial_files(stem):
-    return {f"{stem}.mot", f"{stem}.sto", f"{stem}_ik_frames.csv", f"{stem}_marker_errors.csv"}
+    return {
+        f"{stem}.mot",
+        f"{stem}.sto",
+        f"{stem}_ik_frames.csv",
+        f"{stem}_marker_errors.csv",
+        f"{stem}_ik_events.csv",  # what the robust IK found (always written: the QC reads it)
+    }
 
 
 def test_exit_status_and_failed_sessions(big_run):
