@@ -1094,11 +1094,14 @@ def _re_solve(
             continue
         rows_g = sel[good]
         gain = out.cost[good] < sol.cost[rows_g] * (1 - _FRONT_GAIN)
+        # a flip repaired is a pose of lower cost; the same minimum in another branch (equal
+        # cost, angles > jump_deg apart) is kept for continuity but not reported
+        lower = out.cost[good] < sol.cost[rows_g] * (1 - _SAME_COST_RTOL)
         sol.q[rows_g], sol.cost[rows_g] = out.q[good], out.cost[good]
         sol.iterations[rows_g] += out.iterations[good]
         sol.status[rows_g] = out.status[good]
         sol.unobservable[rows_g] = sol._unobservable(p, rows_g, out.observable[good])
-        fixed[rows_g] |= big[good]
+        fixed[rows_g] |= big[good] & lower
         kept.append(rows_g)
         gained.append(rows_g[gain])
     if not kept:
