@@ -113,3 +113,17 @@ class QCOptions(Options, section="qc", doc="Dataset QC thresholds (`mocap run`, 
     )
     min_bmi: float = setting(13.0, "flag a body-mass index (mass / height^2) below this (kg/m^2)", gt=0.0)
     max_bmi: float = setting(45.0, "flag a body-mass index (mass / height^2) above this (kg/m^2)", gt=0.0)
+    max_rejected_fraction: float = setting(
+        0.05,
+        "flag a marker the robust IK rejected (far from the model, frozen, at the origin, duplicated) in "
+        "more than this fraction of the motion-trial frames it was seen in (marker_outlier)",
+        ge=0.0,
+        le=1.0,
+    )
+    max_at_bound_fraction: float = setting(
+        0.5,
+        "flag a coordinate resting on a bound of its range in more than this fraction of a motion "
+        "trial's frames (coordinate_at_bound: model or markers do not match the subject)",
+        gt=0.0,
+        le=1.0,
+    )

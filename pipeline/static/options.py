@@ -78,3 +78,24 @@ class StaticOptions(
         0.01, "warn when a joint centre moves more than this over the static frames (m RMS)", gt=0.0
     )
     max_fit_rms: float = setting(0.02, "warn when the static fit's marker RMS exceeds this (m)", gt=0.0)
+    attach_markers: bool = setting(
+        True,
+        "attach the static's markers the model does not know (clusters, a lab's own markers) to a "
+        "segment and use them in IK (a departure from SIMM, docs/algorithms.md)",
+    )
+    attached_weight: float = setting(
+        1.0,
+        "IK weight of an attached marker, relative to the mean weight of its segment's model markers",
+        ge=0.0,
+    )
+    attach_max_distance: float = setting(
+        0.25,
+        "a marker farther than this (m) from every segment's bone at the fitted static pose is not attached",
+        gt=0.0,
+    )
+    attach_max_rigidity: float = setting(
+        0.01,
+        "a marker whose distances to a segment's markers spread more than this (m, robust SD over the "
+        "motion trials) moves against that segment",
+        gt=0.0,
+    )

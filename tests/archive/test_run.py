@@ -48,6 +48,7 @@ def _trial_files(stem):
         f"{stem}_ik_frames.csv",
         f"{stem}_marker_errors.csv",
         f"{stem}_events.csv",
+        f"{stem}_ik_events.csv",  # what the robust IK found (always written: the QC reads it)
     }
 
 

@@ -289,11 +289,20 @@ def test_arms_down_frame_with_dropouts_fits_exactly(monkeypatch):
         return q, x
 
     monkeypatch.setattr(api, "initial_guess", arm_over_head)
-    plain = solve_ik(*args, **kw, options=IKOptions(rescue=False))
+    plain = solve_ik(*args, **kw, options=IKOptions(robust=False, rescue=False, flips=False))
     assert float(plain.rms[0, 10]) > 5e-3  # the local minimum
-    rescued = solve_ik(*args, **kw)
+    # the flip stage alone finds it too: the arm jumps by > jump_deg into and out of frame 90
+    flipped = solve_ik(*args, **kw, options=IKOptions(robust=False, rescue=False))
+    assert float(flipped.rms[0, 10]) < 1e-6
+    assert torch.nonzero(flipped.flip[0]).flatten().tolist() == [10]
+    assert int(flipped.flip[0, 10]) == api.FLIP_FIXED
+    # the rescue alone, and the robust stage alone (a marker > 100 mm off: re-solved from the
+    # robust start), and all stages together
+    rescued = solve_ik(*args, **kw, options=IKOptions(robust=False, flips=False))
     assert float(rescued.rms[0, 10]) < 1e-6
     assert bool(rescued.init_disagreement[0, 10]) and int(rescued.init_disagreement.sum()) == 1
+    for opts in (IKOptions(rescue=False, flips=False), IKOptions()):
+        assert float(solve_ik(*args, **kw, options=opts).rms[0, 10]) < 1e-6
 
 
 def test_upper_arm_with_one_marker_starts_from_both_joint_centres():
