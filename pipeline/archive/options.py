@@ -40,8 +40,15 @@ class RunOptions(
     )
     jobs: int = setting(
         1,
-        "worker processes; each runs whole batches with `threads` torch threads",
+        "worker processes: 1 = this process; N > 1 = a dask.distributed LocalCluster of N single-threaded "
+        "worker processes (the `cluster` extra), each running whole batches with `threads` torch threads",
         ge=1,
+        affects_outputs=False,
+    )
+    scheduler: str = setting(
+        "",
+        'address of an existing dask.distributed scheduler (e.g. "tcp://10.0.0.5:8786") whose workers run '
+        'the batches (they read the inputs and write DIR by path: a shared file system); "" = `jobs` decides',
         affects_outputs=False,
     )
     threads: int = setting(

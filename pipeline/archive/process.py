@@ -1,6 +1,6 @@
 """Process one batch of sessions: load -> ``process_static`` -> ``solve_motions`` -> write.
 
-Runs in the main process or in a worker (``--jobs``); everything it gets and
+Runs in the main process or on a Dask worker (``--jobs N > 1``, ``--scheduler``; :mod:`.cluster`); everything it gets and
 returns is picklable.  Each session is written into its own staging folder
 (:func:`pipeline.core.atomic.staging_folder`); the caller commits it and
 records it in the manifest.  Nothing here stops for one bad session:
@@ -38,7 +38,6 @@ import torch
 from ..core.atomic import atomic_write_text, output_error, staging_folder
 from ..core.config import Config, config_from_dict, load_config
 from ..core.errors import PipelineError, SolverError
-from ..core.lifeline import bind_to_parent
 from ..ik.options import IKOptions
 from ..ik.session import solve_motions
 from ..ik.status import Status, is_solved
@@ -419,21 +418,3 @@ def process_batch(
         o.timings["total"] = sum(v for k, v in o.timings.items() if k != "total")
         o.findings = b.findings.get(o.name, [])
     return [b.outcomes[it.name] for it in items]
-
-
-def _worker_init(threads: int, log_path: str | None = None, parent_pid: int | None = None) -> None:
-    """Worker-process start: die with the run's process (:mod:`pipeline.core.lifeline`), own
-    torch thread count (intra-op threads slow small ops) and INFO logging into the run's
-    ``run.log`` (appends of whole lines from several processes)."""
-    bind_to_parent(parent_pid)
-    if threads > 0:
-        torch.set_num_threads(threads)
-    if log_path is not None:
-        h = QuietFileHandler(log_path, encoding="utf-8")
-        h.setFormatter(
-            logging.Formatter("%(asctime)s %(levelname)s %(name)s [worker %(process)d]: %(message)s")
-        )
-        lg = logging.getLogger("pipeline")
-        lg.addHandler(h)
-        lg.setLevel(logging.INFO)
-        lg.propagate = False  # the console is the main process's

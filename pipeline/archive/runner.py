@@ -21,10 +21,8 @@ rerun resumes from it.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import logging
-import multiprocessing
 import os
 import sys
 import time
@@ -39,7 +37,7 @@ import torch
 from .. import __version__
 from ..core.atomic import clean_staging, commit_folder, output_error, release_staging
 from ..core.config import Config
-from ..core.errors import OutputError, SessionError
+from ..core.errors import ConfigError, OutputError, SessionError
 from ..io.manifest import Manifest, config_hash, file_entry, fingerprint
 from ..model.loaders import builtin_model_path
 from ..report.dataset import commit_session_dataset
@@ -52,15 +50,11 @@ from .process import (
     QuietFileHandler,
     RunContext,
     WorkItem,
-    _worker_init,
-    discard_folder,
-    error_record,
     process_batch,
-    stage_error,
 )
 from .progress import Progress
 
-__all__ = ["run_archive", "RunSummary", "plan_archive", "model_hash", "RUN_LOG"]
+__all__ = ["run_archive", "RunSummary", "plan_archive", "model_hash", "RUN_LOG", "require_distributed"]
 
 _LOG = logging.getLogger("pipeline.archive")
 RUN_LOG = "run.log"
@@ -196,86 +190,28 @@ def _batches(items: list[WorkItem], size: int) -> list[list[WorkItem]]:
     return [items[i : i + size] for i in range(0, len(items), size)]
 
 
-def _pool(jobs: int, threads: int, log_path: Path) -> cf.ProcessPoolExecutor:
-    mp = multiprocessing.get_context("spawn")  # no fork of a process holding torch threads
-    return cf.ProcessPoolExecutor(
-        max_workers=jobs,
-        mp_context=mp,
-        initializer=_worker_init,
-        initargs=(threads, str(log_path), os.getpid()),
-    )
+#: how to get the dask.distributed engine (the error without it names it)
+INSTALL_CLUSTER = "pip install 'mocap-pipeline[cluster]'  (or: pip install distributed)"
 
 
-def _kill_workers(pool: cf.ProcessPoolExecutor) -> None:
-    """Stop the pool now: its workers are killed (a batch in progress is redone by the next
-    run), no waiting for them to finish."""
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        if proc.is_alive():
-            proc.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _worker_died(ctx: RunContext, it: WorkItem) -> Outcome:
-    e = SessionError(
-        "the worker process died while processing this session (killed, or out of memory?)",
-        path=it.found.folder,
-        fix="run it alone with --jobs 1 -v, or lower [run] batch_size",
-    )
-    err = error_record("worker", e)
-    return Outcome(it.name, "failed", stage_error(ctx.out_dir, it.name, it.found.folder, err), error=err)
-
-
-def _run_pool(batches, ctx: RunContext, jobs: int, threads: int, commit, log_path: Path) -> None:
-    """Batches in ``jobs`` worker processes.
-
-    A dead worker breaks the whole pool, so every batch without a result is then redone one
-    session at a time in a one-worker pool: sessions run in submission order there, so the
-    first one without a result when that pool breaks is the one that killed it (failed,
-    stage ``worker``); the sessions after it are queued again.  Workers die with this
-    process (:func:`pipeline.core.lifeline.bind_to_parent`); an exception here (Ctrl-C,
-    SIGTERM, a full disk) kills them at once.
-    """
-    singles: list[WorkItem] = []
-    pool = _pool(jobs, threads, log_path)
+def require_distributed(why: str) -> None:
+    """A :class:`ConfigError` naming the install command when ``distributed`` is missing."""
     try:
-        futures = {pool.submit(process_batch, b, ctx): b for b in batches}
-        for fut in cf.as_completed(futures):
-            try:
-                outcomes = fut.result()
-            except cf.process.BrokenProcessPool:
-                singles += futures[fut]
-                continue
-            if commit.progress is not None:  # the batch's frames are done, whatever commits first
-                commit.progress.add_frames(sum(o.frames for o in outcomes))
-            for item, o in zip(futures[fut], outcomes):
-                commit(item, o)
-    except BaseException:
-        _kill_workers(pool)
-        raise
-    pool.shutdown(wait=True)
-    order = {it.name: k for k, b in enumerate(batches) for it in b}
-    singles.sort(key=lambda it: order[it.name])
-    while singles:
-        _LOG.warning("a worker process died; redoing %d session(s) one at a time", len(singles))
-        pool = _pool(1, threads, log_path)
-        try:
-            futs = [(it, pool.submit(process_batch, [it], ctx)) for it in singles]
-            rest: list[WorkItem] = []
-            for k, (it, fut) in enumerate(futs):
-                try:
-                    outcome = fut.result()[0]
-                except cf.process.BrokenProcessPool:
-                    commit(it, _worker_died(ctx, it))
-                    rest = [x for x, f in futs[k + 1 :]]
-                    break
-                if commit.progress is not None:
-                    commit.progress.add_frames(outcome.frames)
-                commit(it, outcome)
-        except BaseException:
-            _kill_workers(pool)
-            raise
-        pool.shutdown(wait=True)
-        singles = rest
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError(
+            f"{why} runs on dask.distributed, which is not installed",
+            fix=f"install it: {INSTALL_CLUSTER}; or run in this process with --jobs 1",
+        ) from None
+
+
+def engine_of(options: RunOptions) -> str | None:
+    """Why this run needs the dask.distributed engine (``None``: it runs in this process)."""
+    if options.scheduler.strip():
+        return f"--scheduler {options.scheduler.strip()}"
+    if options.jobs > 1:
+        return f"--jobs {options.jobs}"
+    return None
 
 
 def run_archive(
@@ -307,6 +243,9 @@ def run_archive(
     )
     cfg = ctx.config()
     options = RunOptions.from_config(cfg)
+    why = engine_of(options)
+    if why is not None and not dry_run:
+        require_distributed(why)
     summary = RunSummary(out)
     t_start = time.perf_counter()
     if dry_run:  # reads only: no lock, no log, no folder created
@@ -494,12 +433,26 @@ def _process(
         sizes=[motion_bytes(it) for it in plan.todo],
     )
     commit.progress = prog
-    batches = _batches(plan.todo, options.batch_size)
+    engine = engine_of(options) if plan.todo else None
+    size = options.batch_size
+    if engine is not None and not options.scheduler.strip():
+        # every local worker gets a batch (outputs do not depend on batch mates)
+        size = max(1, min(size, -(-len(plan.todo) // options.jobs)))
+    batches = _batches(plan.todo, size)
     old_threads = _set_threads(options.threads)
     try:
-        if options.jobs > 1 and len(batches) > 1:
-            log_path = Path(ctx.out_dir) / RUN_LOG
-            _run_pool(batches, ctx, min(options.jobs, len(batches)), options.threads, commit, log_path)
+        if engine is not None:
+            from .cluster import run_on_cluster  # imports dask: only for these runs
+
+            run_on_cluster(
+                batches,
+                ctx,
+                jobs=min(options.jobs, len(batches)),
+                scheduler=options.scheduler.strip(),
+                threads=options.threads,
+                commit=commit,
+                frames=prog.add_frames,
+            )
         else:
             for b in batches:
                 for item, o in zip(b, process_batch(b, ctx, progress=prog.add_frames)):

@@ -57,6 +57,7 @@ __all__ = [
     "commit_folder",
     "clean_staging",
     "release_staging",
+    "detach_staging",
     "clean_temp_files",
     "TEMP_PATTERN",
     "output_error",
@@ -234,6 +235,17 @@ def release_staging(out_dir: str | Path) -> None:
         root.rmdir()  # only when empty
     except OSError:
         pass
+
+
+def detach_staging(out_dir: str | Path) -> None:
+    """Hand this process's owner folder under ``out_dir/.staging`` over to whoever commits it:
+    its lock is dropped (not the folder), so a long-lived process (a Dask worker serving
+    many runs) does not pin it after its task.  Only a run holding ``DIR/.lock`` cleans
+    staging, so the folders stay until that run commits them or, if it died, the next run
+    removes them; the next :func:`staging_folder` call here starts a fresh owner folder."""
+    own = _OWNERS.pop((os.getpid(), str(Path(out_dir) / STAGING)), None)
+    if own is not None:
+        os.close(own[1])
 
 
 def clean_temp_files(folder: str | Path) -> int:
