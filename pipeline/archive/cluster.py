@@ -71,6 +71,7 @@ class _FrameReporter:
 
     def __init__(self, key: str) -> None:
         self.key, self.pending, self.last = key, 0, time.monotonic()
+        self.worker: Any
         try:
             self.worker = get_worker()
         except ValueError:  # not on a worker (tests calling run_batch directly)
@@ -97,7 +98,9 @@ def run_batch(items: Sequence[WorkItem], ctx: RunContext, threads: int, key: str
     if threads > 0:
         torch.set_num_threads(threads)
     handler = QuietFileHandler(str(Path(ctx.out_dir) / "run.log"), encoding="utf-8")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s [worker %(process)d]: %(message)s"))
+    handler.setFormatter(
+        logging.Formatter("%(asctime)s %(levelname)s %(name)s [worker %(process)d]: %(message)s")
+    )
     handler.setLevel(logging.INFO)
     lg = logging.getLogger("pipeline")
     old_level = lg.level
@@ -149,7 +152,7 @@ def _client(jobs: int, scheduler: str) -> Iterator[Any]:
     ``jobs`` single-threaded worker processes (killed at once on the way out)."""
     if scheduler:
         try:
-            client = Client(scheduler, timeout="30s")
+            client = Client(scheduler, timeout=dask.config.get("distributed.comm.timeouts.connect"))
         except OSError as e:
             raise ConfigError(
                 f"cannot connect to the dask scheduler {scheduler}: {e}",

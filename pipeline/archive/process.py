@@ -33,8 +33,6 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from ..core.atomic import atomic_write_text, output_error, staging_folder
 from ..core.config import Config, config_from_dict, load_config
 from ..core.errors import PipelineError, SolverError

@@ -1,13 +1,19 @@
-"""Progress of a long run: sessions done / total, frames/s, ETA (log line and optional TTY bar)."""
+"""Progress of a long run: sessions done / total, frames/s, ETA -- log lines (``DIR/run.log``,
+``-v`` on the console) and, on a terminal, two ``tqdm`` bars (sessions; IK motion frames,
+which move within a batch)."""
 
 from __future__ import annotations
 
 import logging
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
-from typing import TextIO
+from typing import Any, TextIO
+
+from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 __all__ = ["Progress", "format_seconds"]
 
@@ -34,8 +40,13 @@ class Progress:
     ``frames of the finished sessions + bytes of the others x frames per byte of the
     finished ones`` (``sizes``: the motion-trial bytes of every session to do, known
     before anything is read); ETA = elapsed / frames done x frames left.  Without
-    sizes, remaining sessions x mean time per finished session.  With ``bar`` and a
-    TTY, a one-line bar on ``stream`` is redrawn as IK frames finish.
+    sizes, remaining sessions x mean time per finished session.
+
+    ``bar``: ``True`` / ``False``, or ``None`` = when ``stream`` is a terminal.  The bars are
+    ``tqdm``'s (sessions with the failed count; frames against the estimate above, which
+    tqdm turns into rate and ETA); while they are shown, console log lines are written
+    above them (``tqdm.contrib.logging``) instead of tearing them.  :meth:`add_frames` may
+    be called from another thread (the Dask client's event loop).
     """
 
     def __init__(
@@ -43,7 +54,7 @@ class Progress:
         total: int,
         *,
         every: float = 10.0,
-        bar: bool = False,
+        bar: bool | None = False,
         stream: TextIO | None = None,
         sizes: Sequence[int] | None = None,
     ) -> None:
@@ -53,13 +64,31 @@ class Progress:
         self.frames = 0
         self.every = every
         self.stream = stream or sys.stderr
-        self.bar = bar and hasattr(self.stream, "isatty") and self.stream.isatty()
+        tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.bar = bool(tty if bar is None else bar and tty) and total > 0
         self.bytes_total = None if sizes is None else int(sum(max(int(b), 0) for b in sizes))
         self.bytes_done = 0
         self.frames_committed = 0
         self.t0 = time.perf_counter()
         self._last_log = -float("inf")
-        self._last_bar = -float("inf")
+        self._lock = threading.Lock()
+        self._bars: list[Any] = []
+        self._redirect: Any = None
+        if self.bar:
+            self._redirect = logging_redirect_tqdm()
+            self._redirect.__enter__()
+            common = {"file": self.stream, "dynamic_ncols": True, "leave": True, "mininterval": 0.2}
+            self._bars = [
+                tqdm(total=total, desc="sessions", unit="session", position=0, **common),
+                tqdm(total=None, desc="IK frames", unit="frame", unit_scale=True, position=1, **common),
+            ]
+
+    def frames_total(self) -> float:
+        """Estimated motion frames of the whole run (NaN while unknown)."""
+        if self.bytes_total is None or self.bytes_done <= 0:
+            return float("nan")
+        per_byte = self.frames_committed / self.bytes_done
+        return self.frames_committed + max(self.bytes_total - self.bytes_done, 0) * per_byte
 
     def eta(self) -> float:
         """Seconds left (NaN while unknown), see the class docstring."""
@@ -68,9 +97,7 @@ class Progress:
             return 0.0
         if self.bytes_total is None or self.bytes_done <= 0 or self.frames <= 0:
             return el / self.done * (self.total - self.done) if self.done else float("nan")
-        per_byte = self.frames_committed / self.bytes_done
-        total = self.frames_committed + max(self.bytes_total - self.bytes_done, 0) * per_byte
-        return el / self.frames * max(total - self.frames, 0.0)
+        return el / self.frames * max(self.frames_total() - self.frames, 0.0)
 
     def line(self) -> str:
         el = time.perf_counter() - self.t0
@@ -81,40 +108,37 @@ class Progress:
         )
 
     def add_frames(self, n: int) -> None:
-        self.frames += max(int(n), 0)
-        self._draw()
+        n = max(int(n), 0)
+        with self._lock:
+            self.frames += n
+            if self._bars and n:
+                self._bars[1].update(n)
 
     def session_finished(self, failed: bool, *, frames: int = 0, size: int = 0) -> None:
         """One session committed: its motion ``frames`` and motion-file bytes ``size``."""
-        self.done += 1
-        self.failed += bool(failed)
-        self.frames_committed += max(int(frames), 0)
-        self.bytes_done += max(int(size), 0)
+        with self._lock:
+            self.done += 1
+            self.failed += bool(failed)
+            self.frames_committed += max(int(frames), 0)
+            self.bytes_done += max(int(size), 0)
+            if self._bars:
+                sessions, fr = self._bars
+                sessions.set_postfix_str(f"{self.failed} failed", refresh=False)
+                sessions.update(1)
+                est = self.frames_total()
+                if math.isfinite(est):
+                    fr.total = max(int(round(est)), fr.n)
+                    fr.refresh()
         now = time.perf_counter()
         if now - self._last_log >= self.every or self.done == self.total:
             self._last_log = now
-            if self.bar:
-                self._clear()
             _LOG.info("progress: %s", self.line())
-        self._draw(force=True)
-
-    def _clear(self) -> None:
-        self.stream.write("\r\033[K")
-        self.stream.flush()
-
-    def _draw(self, force: bool = False) -> None:
-        if not self.bar:
-            return
-        now = time.perf_counter()
-        if not force and now - self._last_bar < 0.2:
-            return
-        self._last_bar = now
-        width = 24
-        filled = int(width * self.done / self.total) if self.total else width
-        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.line()}\033[K")
-        self.stream.flush()
 
     def close(self) -> None:
-        if self.bar:
-            self.stream.write("\n")
-            self.stream.flush()
+        with self._lock:
+            for b in self._bars:
+                b.close()
+            self._bars = []
+        if self._redirect is not None:
+            self._redirect.__exit__(None, None, None)
+            self._redirect = None

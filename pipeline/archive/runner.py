@@ -50,6 +50,8 @@ from .process import (
     QuietFileHandler,
     RunContext,
     WorkItem,
+    discard_folder,
+    error_record,
     process_batch,
 )
 from .progress import Progress
@@ -222,7 +224,7 @@ def run_archive(
     overrides: dict[str, dict] | None = None,
     force: bool = False,
     retry_failed: bool = False,
-    progress_bar: bool = False,
+    progress_bar: bool | None = False,
     dry_run: bool = False,
     argv: Sequence[str] | None = None,
     stream=None,
@@ -422,7 +424,7 @@ class _Commit:
 
 
 def _process(
-    plan: _Plan, ctx: RunContext, options: RunOptions, commit: _Commit, progress_bar: bool, stream
+    plan: _Plan, ctx: RunContext, options: RunOptions, commit: _Commit, progress_bar: bool | None, stream
 ) -> None:
     """The sessions to do, in batches: in this process, or in ``jobs`` worker processes."""
     prog = Progress(

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..archive.lock import EXIT_BUSY, OutputFolderBusy, OutputNotWritable
 from ..archive.options import RunOptions
-from ..archive.runner import model_hash, run_archive
+from ..archive.runner import engine_of, model_hash, require_distributed, run_archive
 from ..core.config import config_from_dict, load_config
 from ..core.errors import ConfigError, ModelError, SessionError
 
@@ -52,7 +52,19 @@ def add_arguments(p) -> None:
     )
     p.add_argument("--model", help="built-in model name or model file (default [run] model)")
     p.add_argument("--batch-size", type=_positive, help="subjects per batch (default [run] batch_size)")
-    p.add_argument("--jobs", type=_positive, help="worker processes (default [run] jobs)")
+    p.add_argument(
+        "--jobs",
+        type=_positive,
+        help="worker processes (default [run] jobs); N > 1 starts a dask.distributed LocalCluster of N "
+        "single-threaded workers (the `cluster` extra)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the batches on the workers of an existing dask.distributed scheduler, e.g. "
+        "tcp://10.0.0.5:8786 (default [run] scheduler; the archive and DIR must be at the same paths "
+        "on every worker: a shared file system)",
+    )
     p.add_argument("--format", help="comma list of mot, sto, simm (default [run] formats)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--force", action="store_true", help="redo every session")
@@ -61,7 +73,13 @@ def add_arguments(p) -> None:
         action="store_true",
         help="only redo sessions whose last attempt failed or was interrupted",
     )
-    p.add_argument("--progress", action="store_true", help="progress bar on a terminal")
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars (sessions, IK frames) on stderr; default: on when stderr is a terminal "
+        "(progress lines go to DIR/run.log either way)",
+    )
     p.add_argument("--dry-run", action="store_true", help="list what would be processed and stop")
 
 
@@ -83,6 +101,8 @@ def run(args) -> int:
         over["batch_size"] = args.batch_size
     if args.jobs:
         over["jobs"] = args.jobs
+    if args.scheduler is not None:
+        over["scheduler"] = args.scheduler
     if getattr(args, "threads", None) is not None:  # the global `mocap --threads N` (default 1)
         over["threads"] = args.threads
     if args.format:
@@ -99,7 +119,11 @@ def run(args) -> int:
         cfg = load_config(args.config)
         if over:
             cfg = config_from_dict({"run": over}, source="<command line>", base=cfg)
-        model_hash(RunOptions.from_config(cfg).model)
+        options = RunOptions.from_config(cfg)
+        model_hash(options.model)
+        why = engine_of(options)
+        if why is not None and not args.dry_run:
+            require_distributed(why)
     except (ConfigError, ModelError, SessionError) as e:
         return _usage(str(e))
     old = signal.signal(signal.SIGTERM, _terminate)
@@ -118,7 +142,7 @@ def run(args) -> int:
     except OutputFolderBusy as e:
         print(f"mocap run: {e}", file=sys.stderr)
         return EXIT_BUSY
-    except OutputNotWritable as e:
+    except (OutputNotWritable, ConfigError) as e:  # ConfigError: e.g. the scheduler cannot be reached
         return _usage(str(e))
     finally:
         signal.signal(signal.SIGTERM, old)

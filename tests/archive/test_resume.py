@@ -136,18 +136,22 @@ def test_worker_processes_give_the_same_results(small_archive, tmp_path):
             assert f.read_bytes() == (tmp_path / "two" / name / f.name).read_bytes(), f.name
 
 
-def _dies_on_s02(items, ctx):
-    """Stands in for process_batch in a worker: the S02 worker is killed (os._exit)."""
-    from pipeline.archive.process import process_batch
+def _dies_on_s02(items, ctx, threads, key):
+    """Stands in for run_batch on a Dask worker: a worker given S02 is killed (os._exit)."""
+    from pipeline.archive.cluster import run_batch
 
     if any(it.name == "S02" for it in items):
         os._exit(9)
-    return process_batch(items, ctx)
+    return run_batch(items, ctx, threads, key)
 
 
 def test_a_dying_worker_fails_only_its_session(small_archive, tmp_path, monkeypatch):
-    monkeypatch.setattr(runner, "process_batch", _dies_on_s02)
-    s = run_archive([small_archive], tmp_path / "out", overrides={"run": {"jobs": 2, "batch_size": 1}})
+    """S02 kills its worker on every attempt: the batch is retried once (on the restarted
+    worker), then S02 alone is failed with the reason; S01 is done."""
+    from pipeline.archive import cluster
+
+    monkeypatch.setattr(cluster, "run_batch", _dies_on_s02)
+    s = run_archive([small_archive], tmp_path / "out", overrides={"run": {"jobs": 2, "batch_size": 2}})
     assert s.failed == ["S02"] and s.done == 1
     err = Manifest.open(tmp_path / "out").sessions["S02"]["error"]
     assert err["stage"] == "worker" and "died" in err["message"]
