@@ -27,7 +27,9 @@ SIDE = {"synth": "report"}
 #: the only imports allowed inside functions: optional dependencies, with the reason
 OPTIONAL_DEPENDENCIES = {
     "ezc3d": "compiled extension, needed for C3D only: TRC/TRB reading works where it cannot load",
-    "dask": "optional: only RunData.to_dask (the dataset reads into pandas without it)",
+    "dask": "optional: only RunData.to_dask (the dataset reads into pandas without it) and the "
+    "cluster engine (pipeline/archive/cluster.py: dask.config)",
+    "distributed": "optional (the `cluster` extra): mocap run --jobs N > 1 / --scheduler only",
 }
 
 # Known exceptions, each owned by another change in progress.  Empty these; never add to them.

@@ -1,7 +1,9 @@
 """The ``dask.distributed`` engine of ``mocap run``: ``--jobs N > 1`` (a ``LocalCluster`` of N
 single-threaded worker processes) or ``--scheduler ADDRESS`` (an existing scheduler's workers).
 
-Imported only for those runs (``--jobs 1`` never imports dask).  The division of labour
+``dask`` and ``distributed`` are imported inside the functions, which only those runs call
+(``--jobs 1`` never imports dask; without ``distributed`` installed the runner refuses the
+engine's options with the install command, :func:`pipeline.archive.runner.require_distributed`).  The division of labour
 (``docs/archive.md`` "Engines"):
 
 - a **worker** runs whole batches (:func:`run_batch` = :func:`.process.process_batch`): it
@@ -18,7 +20,7 @@ Imported only for those runs (``--jobs 1`` never imports dask).  The division of
 - Ctrl-C / SIGTERM / an exception here: the cluster's worker processes are killed at once
   (the batches in flight are redone by the next run); a SIGKILL of the client takes our
   ``LocalCluster``'s workers down through :func:`pipeline.core.lifeline.bind_to_parent`
-  (a :class:`LifelinePlugin`), and the scheduler of ``--scheduler`` drops the client's
+  (:func:`bind_worker`), and the scheduler of ``--scheduler`` drops the client's
   tasks (a task already running finishes into its own, locked, staging folder, which a
   resumed run leaves alone).
 """
@@ -35,17 +37,14 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import dask
 import torch
-from distributed import Client, KilledWorker, LocalCluster, as_completed, get_worker
-from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..core.atomic import detach_staging
 from ..core.errors import ConfigError, SessionError
 from ..core.lifeline import bind_to_parent
 from .process import Outcome, QuietFileHandler, RunContext, WorkItem, error_record, process_batch, stage_error
 
-__all__ = ["run_batch", "run_on_cluster", "LifelinePlugin"]
+__all__ = ["run_batch", "run_on_cluster", "bind_worker"]
 
 _LOG = logging.getLogger("pipeline.archive")
 #: the event topic of IK frames finished on a worker (live progress on the client)
@@ -54,15 +53,12 @@ _FRAMES_TOPIC = "mocap-ik-frames"
 _REPORT_EVERY = 0.5
 
 
-class LifelinePlugin(WorkerPlugin):
-    """Worker plugin of our ``LocalCluster``: the worker dies with the client process
+def bind_worker() -> None:
+    """Setup of every worker of our ``LocalCluster`` (``register_worker_callbacks``, also run
+    on the workers a nanny restarts): the worker dies with the client process
     (:func:`~pipeline.core.lifeline.bind_to_parent`; the nanny that starts it lives in the
     client, so the client is its parent process)."""
-
-    name = "mocap-lifeline"
-
-    def setup(self, worker: Any) -> None:
-        bind_to_parent()
+    bind_to_parent()
 
 
 class _FrameReporter:
@@ -70,6 +66,8 @@ class _FrameReporter:
     client as ``log_event`` messages, at most every :data:`_REPORT_EVERY` seconds."""
 
     def __init__(self, key: str) -> None:
+        from distributed import get_worker
+
         self.key, self.pending, self.last = key, 0, time.monotonic()
         self.worker: Any
         try:
@@ -150,6 +148,9 @@ def _task_failed(ctx: RunContext, it: WorkItem, e: BaseException) -> Outcome:
 def _client(jobs: int, scheduler: str) -> Iterator[Any]:
     """A connected ``distributed.Client``: to ``scheduler``, or to a fresh ``LocalCluster`` of
     ``jobs`` single-threaded worker processes (killed at once on the way out)."""
+    import dask
+    from distributed import Client, LocalCluster
+
     if scheduler:
         try:
             client = Client(scheduler, timeout=dask.config.get("distributed.comm.timeouts.connect"))
@@ -182,7 +183,7 @@ def _client(jobs: int, scheduler: str) -> Iterator[Any]:
     client = Client(cluster)
     ok = False
     try:
-        client.register_plugin(LifelinePlugin())
+        client.register_worker_callbacks(setup=bind_worker)
         yield client
         ok = True
     finally:
@@ -214,6 +215,8 @@ def run_on_cluster(
 ) -> None:
     """Every batch as one task; ``commit(item, outcome)`` here as results arrive (module
     docstring); ``frames(n)``: IK frames finished on the workers, as they report them."""
+    from distributed import KilledWorker, as_completed
+
     token = uuid.uuid4().hex[:8]
     reported: dict[str, int] = {}
     lock = threading.Lock()

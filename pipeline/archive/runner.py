@@ -42,6 +42,7 @@ from ..io.manifest import Manifest, config_hash, file_entry, fingerprint
 from ..model.loaders import builtin_model_path
 from ..report.dataset import commit_session_dataset
 from ..report.html import qc_folder
+from .cluster import run_on_cluster
 from .discover import FoundSession, discover_archive
 from .lock import lock_output
 from .options import SPEED_KEYS, RunOptions
@@ -444,8 +445,6 @@ def _process(
     old_threads = _set_threads(options.threads)
     try:
         if engine is not None:
-            from .cluster import run_on_cluster  # imports dask: only for these runs
-
             run_on_cluster(
                 batches,
                 ctx,
