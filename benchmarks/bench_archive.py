@@ -1,6 +1,8 @@
 """Archive runner throughput: batch size, torch threads, worker processes, resume overhead.
 
     python -m benchmarks.bench_archive [--subjects 16] [--repeat 1] [--configs a,b,...]
+    python -m benchmarks.bench_archive --case archive100   # 100 sessions, float64 and float32
+    python -m benchmarks.bench_archive --case workers      # 1 vs 2 worker processes (Dask)
 
 Writes a synthetic archive (``pipeline.synth``, the sample archive's four
 layouts cycling, 0.8 s static + 2 x 1.2 s walking at 100 Hz per subject) into a
@@ -11,6 +13,15 @@ manifest (load, static, ik, write; static and ik are batch times shared out
 by frames).  The ``resume`` lines rerun a finished output folder (every
 session up to date) to measure the cost of discovery + fingerprints.
 Best of ``--repeat`` runs per configuration.
+
+``frames_per_s_per_core`` divides by the worker processes used (``jobs``; the client of
+a Dask run only commits) -- the figure issue 12 compares with the solver's own frames/s
+per core (``bench_ik``, same model and dtype; target >= 2/3 at >= 100 sessions);
+``stage_share`` is each stage's share of the summed per-session times.  ``--case
+archive100`` (100 sessions, batch 16, float64 and float32) and ``--case workers`` (16
+sessions, batch 8: ``--jobs 1`` in-process vs a LocalCluster of 2 workers, whose row
+includes the cluster's start-up and shutdown) are the cases of RESULTS.md "Archive"; take
+them on a quiet machine (``uptime``).
 """
 
 from __future__ import annotations
@@ -37,8 +48,14 @@ CONFIGS = {
     "batch4": {"batch_size": 4, "threads": 1},
     "batch16": {"batch_size": 16, "threads": 1},
     "batch16_threads_default": {"batch_size": 16, "threads": 0},
+    "jobs1_batch8": {"batch_size": 8, "threads": 1, "jobs": 1},
     "jobs2_batch8": {"batch_size": 8, "threads": 1, "jobs": 2},
     "float32_batch16": {"batch_size": 16, "threads": 1, "ik.dtype": "float32"},
+}
+#: named cases: (sessions, configs)
+CASES = {
+    "archive100": (100, ("batch16", "float32_batch16")),
+    "workers": (16, ("jobs1_batch8", "jobs2_batch8")),
 }
 
 
@@ -76,8 +93,11 @@ def run_one(archive: Path, work: Path, name: str, over: dict, repeat: int) -> di
             "wall_s": round(wall, 3),
             "sessions_per_s": round(s.done / wall, 3),
             "frames_per_s": round(s.frames / wall, 1),
+            "frames_per_s_per_core": round(s.frames / wall / max(int(over.get("jobs", 1)), 1), 1),
             "stages_s": _stages(out),
         }
+        tot = sum(v for k, v in row["stages_s"].items() if k != "total") or 1.0
+        row["stage_share"] = {k: round(v / tot, 3) for k, v in row["stages_s"].items() if k != "total"}
         if best is None or row["wall_s"] < best["wall_s"]:
             best = row
     return best
@@ -106,7 +126,11 @@ def main(argv=None) -> int:
     p.add_argument("--subjects", type=int, default=16)
     p.add_argument("--repeat", type=int, default=1)
     p.add_argument("--configs", default=",".join(CONFIGS), help="comma list of " + ", ".join(CONFIGS))
+    p.add_argument("--case", choices=sorted(CASES), help="a named case (sets --subjects and --configs)")
     a = p.parse_args(argv)
+    if a.case:
+        a.subjects, configs = CASES[a.case]
+        a.configs = ",".join(configs)
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("pipeline").setLevel(logging.ERROR)
     print(
@@ -134,5 +158,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # the Dask workers (spawn) re-import this module: keep the guard
     sys.exit(main())

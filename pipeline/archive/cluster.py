@@ -101,7 +101,8 @@ def run_batch(items: Sequence[WorkItem], ctx: RunContext, threads: int, key: str
     )
     handler.setLevel(logging.INFO)
     lg = logging.getLogger("pipeline")
-    old_level = lg.level
+    old_level, old_propagate = lg.level, lg.propagate
+    lg.propagate = False  # DIR/run.log is the record; the console (and its bars) is the client's
     lg.addHandler(handler)
     if lg.getEffectiveLevel() > logging.INFO:
         lg.setLevel(logging.INFO)
@@ -113,6 +114,7 @@ def run_batch(items: Sequence[WorkItem], ctx: RunContext, threads: int, key: str
         lg.removeHandler(handler)
         handler.close()
         lg.setLevel(old_level)
+        lg.propagate = old_propagate
         torch.set_num_threads(old)
         detach_staging(ctx.out_dir)
 

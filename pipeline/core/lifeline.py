@@ -6,7 +6,7 @@ outlives the run that started it keeps hundreds of MB, keeps appending to
 Nothing in the parent can prevent that when the parent is killed with SIGKILL, so
 the worker binds itself to its parent when it starts (:func:`bind_to_parent`, call it
 first thing in the worker's initializer, e.g. ``ProcessPoolExecutor(initializer=...)``
-or a Dask ``WorkerPlugin.setup``):
+or a Dask worker setup callback, as ``pipeline.archive.cluster.bind_worker`` does):
 
 1. **Linux**: ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` through ``ctypes``: the kernel kills
    the worker the moment its parent ends, however it ends (SIGKILL, SIGTERM, a crash).
