@@ -147,6 +147,19 @@ def _task_failed(ctx: RunContext, it: WorkItem, e: BaseException) -> Outcome:
 
 
 @contextlib.contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """The scheduler's and nannies' INFO / WARNING lines (in this process) are not the run's:
+    only their errors reach the console while the engine runs."""
+    lg = logging.getLogger("distributed")
+    old = lg.level
+    lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
+
+
+@contextlib.contextmanager
 def _client(jobs: int, scheduler: str) -> Iterator[Any]:
     """A connected ``distributed.Client``: to ``scheduler``, or to a fresh ``LocalCluster`` of
     ``jobs`` single-threaded worker processes (killed at once on the way out)."""
@@ -217,7 +230,6 @@ def run_on_cluster(
 ) -> None:
     """Every batch as one task; ``commit(item, outcome)`` here as results arrive (module
     docstring); ``frames(n)``: IK frames finished on the workers, as they report them."""
-    from distributed import KilledWorker, as_completed
 
     token = uuid.uuid4().hex[:8]
     reported: dict[str, int] = {}
@@ -232,7 +244,9 @@ def run_on_cluster(
         if frames is not None:
             frames(int(msg["frames"]))
 
-    with _client(jobs, scheduler) as client:
+    from distributed import KilledWorker, as_completed
+
+    with _quiet_dask(), _client(jobs, scheduler) as client:
         if frames is not None:
             client.subscribe_topic(_FRAMES_TOPIC, on_event)
         of: dict[str, list[WorkItem]] = {}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 import threading
 import time
@@ -13,7 +14,7 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 from tqdm import tqdm
-from tqdm.contrib.logging import logging_redirect_tqdm
+from tqdm.contrib.logging import _TqdmLoggingHandler
 
 __all__ = ["Progress", "format_seconds"]
 
@@ -28,6 +29,13 @@ def format_seconds(s: float) -> str:
     h, rem = divmod(s, 3600)
     m, sec = divmod(rem, 60)
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s" if m else f"{sec}s"
+
+
+def _columns(stream: TextIO) -> int:
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError):  # not a real file (a test's StringIO)
+        return 0
 
 
 class Progress:
@@ -73,15 +81,33 @@ class Progress:
         self._last_log = -float("inf")
         self._lock = threading.Lock()
         self._bars: list[Any] = []
-        self._redirect: Any = None
+        self._swapped: list[tuple[logging.Handler, logging.Handler]] = []
         if self.bar:
-            self._redirect = logging_redirect_tqdm()
-            self._redirect.__enter__()
-            common = {"file": self.stream, "dynamic_ncols": True, "leave": True, "mininterval": 0.2}
+            self._redirect_console()
+            common: dict[str, Any] = {"file": self.stream, "leave": True, "mininterval": 0.2}
+            if _columns(self.stream) > 0:
+                common["dynamic_ncols"] = True  # follows a resized terminal
+            else:  # a terminal that reports no size (a pty without one): tqdm would draw nothing
+                common.update(ncols=100, nrows=24)
             self._bars = [
                 tqdm(total=total, desc="sessions", unit="session", position=0, **common),
-                tqdm(total=None, desc="IK frames", unit="frame", unit_scale=True, position=1, **common),
+                tqdm(total=None, desc="IK frames", unit="frame", position=1, **common),
             ]
+
+    def _redirect_console(self) -> None:
+        """Console log handlers of the root logger write through ``tqdm.write`` while the bars
+        are shown (same level, formatter and filters: the console shows what it showed)."""
+        root = logging.getLogger()
+        for h in list(root.handlers):
+            if type(h) is logging.StreamHandler and h.stream in (sys.stdout, sys.stderr):
+                t = _TqdmLoggingHandler(tqdm)
+                t.stream = h.stream
+                t.setLevel(h.level)
+                t.setFormatter(h.formatter)
+                t.filters = list(h.filters)
+                root.removeHandler(h)
+                root.addHandler(t)
+                self._swapped.append((h, t))
 
     def frames_total(self) -> float:
         """Estimated motion frames of the whole run (NaN while unknown)."""
@@ -139,6 +165,8 @@ class Progress:
             for b in self._bars:
                 b.close()
             self._bars = []
-        if self._redirect is not None:
-            self._redirect.__exit__(None, None, None)
-            self._redirect = None
+        root = logging.getLogger()
+        for h, t in self._swapped:
+            root.removeHandler(t)
+            root.addHandler(h)
+        self._swapped = []
