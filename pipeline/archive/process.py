@@ -1,7 +1,7 @@
 """Process one batch of sessions: load -> ``process_static`` -> ``solve_motions`` -> write.
 
-Runs in the main process or on a Dask worker (``--jobs N > 1``, ``--scheduler``; :mod:`.cluster`); everything it gets and
-returns is picklable.  Each session is written into its own staging folder
+Runs in the main process or on a Dask worker (``--jobs N > 1``, ``--scheduler``:
+:mod:`.cluster`); everything it gets and returns is picklable.  Each session is written into its own staging folder
 (:func:`pipeline.core.atomic.staging_folder`); the caller commits it and
 records it in the manifest.  Nothing here stops for one bad session:
 
