@@ -157,6 +157,7 @@ def test_without_distributed_the_engine_names_the_install(small_archive, tmp_pat
 
 def test_an_unreachable_scheduler_is_a_usage_error(small_archive, tmp_path, capsys):
     import dask
+    import distributed  # noqa: F401 - its config defaults first: the set below restores on exit
 
     with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
         code = main(
