@@ -1,13 +1,20 @@
-"""Progress of a long run: sessions done / total, frames/s, ETA (log line and optional TTY bar)."""
+"""Progress of a long run: sessions done / total, frames/s, ETA -- log lines (``DIR/run.log``,
+``-v`` on the console) and, on a terminal, two ``tqdm`` bars (sessions; IK motion frames,
+which move within a batch)."""
 
 from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
+import threading
 import time
 from collections.abc import Sequence
-from typing import TextIO
+from typing import Any, TextIO
+
+from tqdm import tqdm
+from tqdm.contrib.logging import _TqdmLoggingHandler
 
 __all__ = ["Progress", "format_seconds"]
 
@@ -24,6 +31,13 @@ def format_seconds(s: float) -> str:
     return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s" if m else f"{sec}s"
 
 
+def _columns(stream: TextIO) -> int:
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError):  # not a real file (a test's StringIO)
+        return 0
+
+
 class Progress:
     """Counts sessions and IK frames; logs a line at most every ``every`` seconds.
 
@@ -34,8 +48,13 @@ class Progress:
     ``frames of the finished sessions + bytes of the others x frames per byte of the
     finished ones`` (``sizes``: the motion-trial bytes of every session to do, known
     before anything is read); ETA = elapsed / frames done x frames left.  Without
-    sizes, remaining sessions x mean time per finished session.  With ``bar`` and a
-    TTY, a one-line bar on ``stream`` is redrawn as IK frames finish.
+    sizes, remaining sessions x mean time per finished session.
+
+    ``bar``: ``True`` / ``False``, or ``None`` = when ``stream`` is a terminal.  The bars are
+    ``tqdm``'s (sessions with the failed count; frames against the estimate above, which
+    tqdm turns into rate and ETA); while they are shown, console log lines are written
+    above them (``tqdm.contrib.logging``) instead of tearing them.  :meth:`add_frames` may
+    be called from another thread (the Dask client's event loop).
     """
 
     def __init__(
@@ -43,7 +62,7 @@ class Progress:
         total: int,
         *,
         every: float = 10.0,
-        bar: bool = False,
+        bar: bool | None = False,
         stream: TextIO | None = None,
         sizes: Sequence[int] | None = None,
     ) -> None:
@@ -53,13 +72,49 @@ class Progress:
         self.frames = 0
         self.every = every
         self.stream = stream or sys.stderr
-        self.bar = bar and hasattr(self.stream, "isatty") and self.stream.isatty()
+        tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.bar = bool(tty if bar is None else bar and tty) and total > 0
         self.bytes_total = None if sizes is None else int(sum(max(int(b), 0) for b in sizes))
         self.bytes_done = 0
         self.frames_committed = 0
         self.t0 = time.perf_counter()
         self._last_log = -float("inf")
-        self._last_bar = -float("inf")
+        self._lock = threading.Lock()
+        self._bars: list[Any] = []
+        self._swapped: list[tuple[logging.Handler, logging.Handler]] = []
+        if self.bar:
+            self._redirect_console()
+            common: dict[str, Any] = {"file": self.stream, "leave": True, "mininterval": 0.2}
+            if _columns(self.stream) > 0:
+                common["dynamic_ncols"] = True  # follows a resized terminal
+            else:  # a terminal that reports no size (a pty without one): tqdm would draw nothing
+                common.update(ncols=100, nrows=24)
+            self._bars = [
+                tqdm(total=total, desc="sessions", unit="session", position=0, **common),
+                tqdm(total=None, desc="IK frames", unit="frame", position=1, **common),
+            ]
+
+    def _redirect_console(self) -> None:
+        """Console log handlers of the root logger write through ``tqdm.write`` while the bars
+        are shown (same level, formatter and filters: the console shows what it showed)."""
+        root = logging.getLogger()
+        for h in list(root.handlers):
+            if type(h) is logging.StreamHandler and h.stream in (sys.stdout, sys.stderr):
+                t = _TqdmLoggingHandler(tqdm)
+                t.stream = h.stream
+                t.setLevel(h.level)
+                t.setFormatter(h.formatter)
+                t.filters = list(h.filters)
+                root.removeHandler(h)
+                root.addHandler(t)
+                self._swapped.append((h, t))
+
+    def frames_total(self) -> float:
+        """Estimated motion frames of the whole run (NaN while unknown)."""
+        if self.bytes_total is None or self.bytes_done <= 0:
+            return float("nan")
+        per_byte = self.frames_committed / self.bytes_done
+        return self.frames_committed + max(self.bytes_total - self.bytes_done, 0) * per_byte
 
     def eta(self) -> float:
         """Seconds left (NaN while unknown), see the class docstring."""
@@ -68,9 +123,7 @@ class Progress:
             return 0.0
         if self.bytes_total is None or self.bytes_done <= 0 or self.frames <= 0:
             return el / self.done * (self.total - self.done) if self.done else float("nan")
-        per_byte = self.frames_committed / self.bytes_done
-        total = self.frames_committed + max(self.bytes_total - self.bytes_done, 0) * per_byte
-        return el / self.frames * max(total - self.frames, 0.0)
+        return el / self.frames * max(self.frames_total() - self.frames, 0.0)
 
     def line(self) -> str:
         el = time.perf_counter() - self.t0
@@ -81,40 +134,39 @@ class Progress:
         )
 
     def add_frames(self, n: int) -> None:
-        self.frames += max(int(n), 0)
-        self._draw()
+        n = max(int(n), 0)
+        with self._lock:
+            self.frames += n
+            if self._bars and n:
+                self._bars[1].update(n)
 
     def session_finished(self, failed: bool, *, frames: int = 0, size: int = 0) -> None:
         """One session committed: its motion ``frames`` and motion-file bytes ``size``."""
-        self.done += 1
-        self.failed += bool(failed)
-        self.frames_committed += max(int(frames), 0)
-        self.bytes_done += max(int(size), 0)
+        with self._lock:
+            self.done += 1
+            self.failed += bool(failed)
+            self.frames_committed += max(int(frames), 0)
+            self.bytes_done += max(int(size), 0)
+            if self._bars:
+                sessions, fr = self._bars
+                sessions.set_postfix_str(f"{self.failed} failed", refresh=False)
+                sessions.update(1)
+                est = self.frames_total()
+                if math.isfinite(est):
+                    fr.total = max(int(round(est)), fr.n)
+                    fr.refresh()
         now = time.perf_counter()
         if now - self._last_log >= self.every or self.done == self.total:
             self._last_log = now
-            if self.bar:
-                self._clear()
             _LOG.info("progress: %s", self.line())
-        self._draw(force=True)
-
-    def _clear(self) -> None:
-        self.stream.write("\r\033[K")
-        self.stream.flush()
-
-    def _draw(self, force: bool = False) -> None:
-        if not self.bar:
-            return
-        now = time.perf_counter()
-        if not force and now - self._last_bar < 0.2:
-            return
-        self._last_bar = now
-        width = 24
-        filled = int(width * self.done / self.total) if self.total else width
-        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.line()}\033[K")
-        self.stream.flush()
 
     def close(self) -> None:
-        if self.bar:
-            self.stream.write("\n")
-            self.stream.flush()
+        with self._lock:
+            for b in self._bars:
+                b.close()
+            self._bars = []
+        root = logging.getLogger()
+        for h, t in self._swapped:
+            root.removeHandler(t)
+            root.addHandler(h)
+        self._swapped = []
