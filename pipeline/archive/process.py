@@ -1,7 +1,7 @@
 """Process one batch of sessions: load -> ``process_static`` -> ``solve_motions`` -> write.
 
-Runs in the main process or in a worker (``--jobs``); everything it gets and
-returns is picklable.  Each session is written into its own staging folder
+Runs in the main process or on a Dask worker (``--jobs N > 1``, ``--scheduler``:
+:mod:`.cluster`); everything it gets and returns is picklable.  Each session is written into its own staging folder
 (:func:`pipeline.core.atomic.staging_folder`); the caller commits it and
 records it in the manifest.  Nothing here stops for one bad session:
 
@@ -33,19 +33,20 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from ..core.atomic import atomic_write_text, output_error, staging_folder
 from ..core.config import Config, config_from_dict, load_config
 from ..core.errors import PipelineError, SolverError
-from ..core.lifeline import bind_to_parent
+from ..gait.analysis import analyse_subject
+from ..gait.clinical import clinical_measures
+from ..gait.options import GaitAnalysisOptions
 from ..ik.options import IKOptions
 from ..ik.session import solve_motions
 from ..ik.status import Status, is_solved
 from ..io.batch import build_batch
 from ..io.session import load_session
 from ..model.loaders import load_model
-from ..report.dataset import stage_session_dataset
+from ..report.dataset import stage_session_dataset, stage_tables
+from ..report.gait_files import gait_dataset_tables
 from ..report.subject_files import write_static_outputs, write_subject_outputs
 from ..static.api import process_static
 from ..static.options import StaticOptions
@@ -217,6 +218,7 @@ class _Batch:
         self.run = RunOptions.from_config(self.cfg)
         self.static_options = dataclasses.replace(StaticOptions.from_config(self.cfg), on_error="exclude")
         self.ik_options = IKOptions.from_config(self.cfg)
+        self.gait_options = GaitAnalysisOptions.from_config(self.cfg)
         self.items = list(items)
         self.progress = progress
         self.outcomes: dict[str, Outcome] = {}
@@ -256,6 +258,19 @@ class _Batch:
         )
         o.timings = {**o.timings, **(timings or {})}
         self.outcomes[it.name] = o
+
+    def gait(self, batch, scaled, results, s: int, warns: list[str]):
+        """Gait events, cycles and parameters of subject ``s`` and its marker-placement measures
+        (pipeline.gait); a failure there is a warning, the session keeps its IK outputs."""
+        try:
+            g = analyse_subject(batch, s, results, self.gait_options)
+            g = dataclasses.replace(g, clinical=clinical_measures(batch, s, scaled, g, self.static_options))
+        except Exception as e:  # noqa: BLE001 - gait is an add-on: never lose the IK outputs for it
+            _LOG.exception("%s: gait analysis failed", batch.subjects[s])
+            warns.append(f"gait analysis failed ({type(e).__name__}: {e}); IK outputs kept, no gait files")
+            return None
+        warns.extend(g.warnings)
+        return g
 
     # ------------------------------------------------------------------ stages
     def load(self) -> list[tuple[WorkItem, Any, float]]:
@@ -351,6 +366,7 @@ class _Batch:
                 o.warnings = warns
                 self.fail(it, "static", scaled.errors[s], timings, staged, o)
                 return
+            gait = self.gait(batch, scaled, results, s, warns)
             write_subject_outputs(
                 scaled,
                 results,
@@ -360,6 +376,7 @@ class _Batch:
                 name=it.name,
                 formats=self.run.formats,
                 reports=self.run.ik_reports,
+                gait=gait,
                 failed_trials=failed_trials,
             )
             stage_session_dataset(
@@ -372,6 +389,9 @@ class _Batch:
                 subject=o.subject,
                 failed_trials=failed_trials,
             )
+            if gait is not None:
+                # cycles, curves (the report's per-cycle pictures), events, ...: docs/dataset.md
+                stage_tables(staged, gait_dataset_tables(gait), subject=o.subject or it.name)
         except Exception as e:  # noqa: BLE001 - e.g. a full disk for this session only
             o.warnings = warns
             self.fail(it, "write", e, {**timings, "write": time.perf_counter() - t0}, staged, o)
@@ -429,21 +449,3 @@ def process_batch(
         o.timings["total"] = sum(v for k, v in o.timings.items() if k != "total")
         o.findings = b.findings.get(o.name, [])
     return [b.outcomes[it.name] for it in items]
-
-
-def _worker_init(threads: int, log_path: str | None = None, parent_pid: int | None = None) -> None:
-    """Worker-process start: die with the run's process (:mod:`pipeline.core.lifeline`), own
-    torch thread count (intra-op threads slow small ops) and INFO logging into the run's
-    ``run.log`` (appends of whole lines from several processes)."""
-    bind_to_parent(parent_pid)
-    if threads > 0:
-        torch.set_num_threads(threads)
-    if log_path is not None:
-        h = QuietFileHandler(log_path, encoding="utf-8")
-        h.setFormatter(
-            logging.Formatter("%(asctime)s %(levelname)s %(name)s [worker %(process)d]: %(message)s")
-        )
-        lg = logging.getLogger("pipeline")
-        lg.addHandler(h)
-        lg.setLevel(logging.INFO)
-        lg.propagate = False  # the console is the main process's

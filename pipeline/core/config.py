@@ -101,6 +101,7 @@ SECTION_PROVIDERS: tuple[str, ...] = (
     "pipeline.io.options",
     "pipeline.static.options",
     "pipeline.ik.options",
+    "pipeline.gait.options",
     "pipeline.archive.options",
     "pipeline.report.options",
 )

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ..core.config import Options, setting
+from .robust import RobustRule
 from .solver import LMOptions
 
 __all__ = ["IKOptions"]
@@ -81,6 +82,12 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
         10_000, "largest number of frames per solver batch (memory_mb may lower it, to 64 at least)", ge=1
     )
     memory_mb: int = setting(768, "working-set budget of one solver batch (MiB)", ge=1)
+    sparse_start: bool = setting(
+        True,
+        "start a segment with too few markers for its own fit (an upper arm with one elbow marker) "
+        "from its markers about the joint centre below a placed segment; off: such segments start "
+        "at their defaults (docs/ik.md)",
+    )
     warm_start: bool = setting(
         False,
         "also solve every frame from the previous frame's solution, keep the better one, flag disagreements",
@@ -114,10 +121,83 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
         help="per-marker weights by model marker name (e.g. { RHEE = 2.0 }); others keep the model's weight",
         ge=0.0,
     )
+    robust: bool = setting(
+        True,
+        "outlier-robust solve: frames with a marker far from the model, or with samples that cannot be "
+        "marker positions (frozen, at the lab origin, duplicated), are solved again without them; "
+        "every rejected sample is reported (docs/ik.md, Robust solve)",
+    )
+    robust_loss: Literal["geman_mcclure", "cauchy", "huber", "none"] = setting(
+        "geman_mcclure",
+        "IRLS weight that pulls the solution away from gross errors before the rejection "
+        "(none = reject from the least-squares solution)",
+    )
+    robust_scale: Literal["median", "mad"] = setting(
+        "median",
+        "residual scale of a frame: median = its median marker residual, mad = median + 1.4826 MAD "
+        "(threshold = reject_k x scale)",
+    )
+    robust_floor_mm: float = setting(
+        5.0,
+        "smallest residual scale of a frame (mm): a frame fitted to 0.1 mm rejects nothing for it",
+        gt=0.0,
+    )
+    reject_k: float = setting(
+        6.0, "reject a marker whose residual exceeds this x the frame's scale ...", gt=0.0
+    )
+    reject_min_mm: float = setting(
+        100.0,
+        "... and this (mm); also the cluster-fit tolerance of the robust start",
+        gt=0.0,
+    )
+    robust_iterations: int = setting(2, "IRLS passes before the rejection", ge=0)
+    robust_start: bool = setting(
+        True, "closed-form start values leave out cluster markers far from the fit of the others"
+    )
+    detect_swaps: bool = setting(
+        True,
+        "test exchanged labels (left/right counterparts, markers of one segment) where two markers "
+        "are far off together; report label_swap",
+    )
+    fix_swaps: bool = setting(
+        True,
+        "fit a found label swap with the labels exchanged (false: leave both markers out of those "
+        "frames); the outputs record the exchange",
+    )
+    swap_min_mm: float = setting(
+        30.0, "a label swap is tested where both markers are at least this far from the model (mm)", gt=0.0
+    )
+    flips: bool = setting(
+        True,
+        "unwrap periodic coordinates; re-solve frames whose joint angles jump by more than jump_deg "
+        "from their neighbours' solutions (a stretch in another basin from its ends); report flips",
+    )
+    jump_deg: float = setting(
+        30.0,
+        "a free rotation changing by more than this between frames (degrees) is re-solved from the "
+        "neighbours; a re-solution moving it by more than this is reported as a repaired flip",
+        gt=0.0,
+    )
+    flip_deg: float = setting(
+        90.0, "a jump larger than this (degrees) that stays after the re-solve is reported", gt=0.0
+    )
 
     @property
     def torch_dtype(self) -> torch.dtype:
         return _DTYPES[self.dtype]
+
+    def robust_rule(self) -> RobustRule | None:
+        """The robust stage's settings in metres, None when ``robust`` is off."""
+        if not self.robust:
+            return None
+        return RobustRule(
+            loss=self.robust_loss,
+            scale=self.robust_scale,
+            floor=self.robust_floor_mm * 1e-3,
+            k=self.reject_k,
+            minimum=self.reject_min_mm * 1e-3,
+            iterations=self.robust_iterations,
+        )
 
     def lm(self) -> LMOptions:
         """The solver's stopping and damping settings (tolerances default per dtype)."""

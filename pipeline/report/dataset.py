@@ -44,6 +44,7 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..core.atomic import atomic_write, commit_folder
 from ..core.errors import PipelineError
+from ..gait.analysis import EVENT_COLUMNS
 from ..io.dataset import (
     DATASET,
     PART_FILE,
@@ -52,6 +53,7 @@ from ..io.dataset import (
     table_metadata,
 )
 from ..model.loaders import load_model
+from .gait_files import DATASET_TABLES, dataset_table
 from .qc import _read_csv as _read
 from .subject_files import motion_stems
 from .tables import ik_summary_table, missing_data_from_batch, subject_rows
@@ -71,6 +73,7 @@ __all__ = [
     "commit_session_dataset",
     "write_run_tables",
     "session_dataset_from_files",
+    "gait_tables_from_files",
     "sync_dataset",
 ]
 
@@ -82,7 +85,7 @@ _COMPRESSION = "zstd"
 _COUNT = "1"  # dimensionless: counts, ratios, scale factors, z scores
 #: units of the known columns per table ("" = a label, a flag or text)
 UNITS: dict[str, dict[str, str]] = {
-    "angles": {"frame": "", "time": "s", "status": "", "rms": "mm"},
+    "angles": {"frame": "", "time": "s", "status": "", "rms": "mm", "rejected": _COUNT},
     "marker_errors": {"frame": "", "residual": "mm", "rejected": ""},
     "trials": {
         "frames": _COUNT,
@@ -92,6 +95,7 @@ UNITS: dict[str, dict[str, str]] = {
         "unobservable_coordinate_frames": _COUNT,
         "init_disagreements": _COUNT,
         "iterations_mean": _COUNT,
+        "rejected_samples": _COUNT,  # the robust IK's (docs/ik.md); *_frames by pattern
         "status": "",
         "error": "",
     },
@@ -99,9 +103,9 @@ UNITS: dict[str, dict[str, str]] = {
     "joint_centers": {"spread": "m", "frames": _COUNT, "to_model": "m"},
     "markers": {
         "static_residual": "m",
-        "attach_distance": "m",
-        "attach_rigidity": "m",
+        "attach_distance": "m",  # static/attach.py: distance to the segment's bone
         "attach_confidence": _COUNT,
+        "attach_rigidity": "m",
     },
     "missing_data": {
         "frames": _COUNT,
@@ -131,6 +135,32 @@ UNITS: dict[str, dict[str, str]] = {
     "qc_asymmetry": {"right": _COUNT, "left": _COUNT, "asymmetry": _COUNT},
     "qc_joint_centre_methods": {"sessions": _COUNT},
     "qc_moved_markers": {"pairs": _COUNT, "changed_pairs": _COUNT},
+    # the clinical QC tables (report/qc_checks.py; docs/reports.md)
+    "qc_knee_crosstalk": {"cycles": _COUNT, "r2": _COUNT, "slope": "deg/deg"},
+    "qc_static_pose": {"value": "see column unit", "threshold": "see column unit"},
+    "qc_anthropometry": {"value": "see column unit"},
+    # the gait tables (report/gait_files.py; docs/gait.md): frame numbers are labels, as in angles
+    "cycles": {
+        "cycle": "",
+        "start_frame": "",
+        "end_frame": "",
+        "foot_off_frame": "",
+        "turn_deg": "deg",
+    },
+    "curves": {"cycle": "", "percent": "% cycle"},
+    "gait_events": {"frame": "", "time": "s"},
+    "gait_trials": {
+        "frames": _COUNT,
+        "events": _COUNT,
+        "progression_speed_m_per_s": "m/s",
+        "cycles_right": _COUNT,
+        "cycles_left": _COUNT,
+        "used_right": _COUNT,
+        "used_left": _COUNT,
+    },
+    "spatiotemporal_summary": {"mean": "see column unit", "sd": "see column unit", "cycles": _COUNT},
+    "gait_mean_curves": {"percent": "% cycle", "cycles": _COUNT},
+    "clinical_qc": {"value": "see column unit"},
 }
 #: units by column-name pattern, after the table's own list (first match wins)
 _PATTERNS = (
@@ -462,12 +492,44 @@ def session_dataset_from_files(folder: str | Path) -> dict[str, pd.DataFrame]:
                 _long_errors(vals, np.zeros(vals.shape, bool), list(e.columns.drop("time")), stem, first)
             )
     tables["trials"] = summ
+    stems = dict(zip(summ["trial"].astype(str), summ["stem"].astype(str))) if "stem" in summ.columns else {}
+    tables.update(gait_tables_from_files(folder, stems))
     if ang:
         tables["angles"] = pd.concat(ang, ignore_index=True)
         tables["angles"].attrs["units"] = {k: v for a in ang for k, v in a.attrs["units"].items()}
     if err:
         tables["marker_errors"] = pd.concat(err, ignore_index=True)
     return tables
+
+
+def gait_tables_from_files(folder: str | Path, stems: Mapping[str, str]) -> dict[str, pd.DataFrame]:
+    """:func:`~pipeline.report.gait_files.gait_dataset_tables` rebuilt from a session folder's CSVs (their precision);
+    ``stems[trial]`` = the trial's output stem (default: the trial name).  ``{}`` without
+    ``gait_trials.csv`` (no gait analysis in that run)."""
+    folder = Path(folder)
+    trials = _read(folder / "gait_trials.csv")
+    if trials is None:
+        return {}
+    found: dict[str, pd.DataFrame | None] = {"gait_trials": trials}
+    events, curves = [], []
+    for trial in trials["trial"].astype(str) if len(trials) else []:
+        stem = stems.get(trial, trial)
+        ev = _read(folder / f"{stem}_events.csv")
+        if ev is not None:
+            events.append(ev.assign(trial=trial)[["trial", *EVENT_COLUMNS]])
+        cyc = _read(folder / f"{stem}_cycles.csv")
+        if cyc is not None:
+            curves.append(cyc)
+    found["gait_events"] = pd.concat(events, ignore_index=True) if events else None
+    found["curves"] = pd.concat(curves, ignore_index=True) if curves else None
+    for name in ("cycles", "spatiotemporal_summary", "gait_mean_curves", "clinical_qc"):
+        found[name] = _read(folder / DATASET_TABLES[name][1])
+    out = {}
+    for name in DATASET_TABLES:
+        df = found.get(name)
+        if df is not None and len(df):
+            out[name] = dataset_table(name, df)
+    return out
 
 
 def _coordinate_units(folder: Path) -> dict[str, str]:

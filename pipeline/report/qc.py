@@ -18,7 +18,13 @@ session.  Tables (``docs/reports.md``):
 ``ik_residuals``          per session x marker: median and 95th percentile IK residual (mm)
 ``missing``               per motion trial x keyword marker: missing fraction, longest gap
 ``asymmetry``             right vs left scale groups
+``ik_events``             per motion trial: markers rejected, label swaps, flips, unwrapped
+                          coordinates, coordinates at a bound (from ``<stem>_ik_events.csv``)
 ``joint_centre_methods``  sessions per joint-centre method
+``knee_crosstalk``        per session x side x angle source: r^2, slope, explained varus (clinical QC)
+``static_pose``           static stillness and pose measures with their thresholds (clinical QC)
+``hip_methods``           Bell / Davis / Harrington hip-centre distances vs the dataset (clinical QC)
+``anthropometry``         implied stature, BMI, leg lengths and their asymmetry (clinical QC)
 ``lab_frames``            per session: the lab's vertical axis, how it was found, from which
                           trial, the lab -> model rotation (static_report.json ``lab_frame``)
 ========================  =====================================================
@@ -38,13 +44,16 @@ import pandas as pd
 from ..core.atomic import atomic_write, commit_folder, staging_folder
 from ..core.csv_safe import csv_safe
 from ..io.manifest import Manifest
+from .gait_files import CLINICAL_FILE
 from .options import QCOptions
 from .qc_checks import (
     FINDING_COLUMNS,
     FLAG_COLUMNS,
     asymmetry_check,
+    clinical_checks,
     failed_flags,
     finding_flags,
+    ik_event_check,
     ik_residual_check,
     joint_centre_methods,
     missing_check,
@@ -67,8 +76,16 @@ _CHECK_ORDER = [
     "marker_moved",
     "static_residual",
     "ik_residual",
+    "marker_outlier",
+    "label_swap",
+    "ik_flip",
+    "coordinate_at_bound",
     "missing_data",
     "asymmetry",
+    "knee_crosstalk",
+    "static_pose",
+    "hip_method_disagreement",
+    "anthropometry",
 ]
 SESSION_COLUMNS = [
     "session",
@@ -216,6 +233,21 @@ def _ik_markers(folder: Path, summary: pd.DataFrame | None, markers: pd.DataFram
     return out
 
 
+def _ik_events(folder: Path, summary: pd.DataFrame | None, tag: dict) -> list[pd.DataFrame]:
+    """The ``<stem>_ik_events.csv`` of a session's motion trials, tagged with session,
+    subject and the trial's name from ``ik_summary.csv``."""
+    if summary is None or not len(summary) or "stem" not in summary:
+        return []
+    out = []
+    for stem, trial in zip(summary["stem"], summary["trial"]):
+        if not isinstance(stem, str):
+            continue
+        df = _read_csv(folder / f"{stem}_ik_events.csv")
+        if df is not None and len(df):
+            out.append(df.assign(**tag, trial=trial))
+    return out
+
+
 def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResult:
     """Every QC table of the run in ``out_dir`` (see the module docstring)."""
     out = Path(out_dir)
@@ -227,6 +259,8 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     ms: list[pd.DataFrame] = []
     ik: list[pd.DataFrame] = []
     rg: list[pd.DataFrame] = []
+    cl: list[pd.DataFrame] = []
+    ev: list[pd.DataFrame] = []
     frames: list[pd.DataFrame] = []
     fit: dict[str, float] = {}
     ikrms: dict[str, float] = {}
@@ -248,6 +282,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
             (jc, "joint_centers.csv"),
             (ms, "missing_data.csv"),
             (rg, "rigidity.csv"),
+            (cl, CLINICAL_FILE),
         ):
             df = _read_csv(folder / name)
             if df is not None:
@@ -262,6 +297,7 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         ikm = _ik_markers(folder, summ, markers)
         if len(ikm):
             ik.append(ikm.assign(**tag))
+        ev.extend(_ik_events(folder, summ, tag))
 
     def cat(parts):
         return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
@@ -276,9 +312,15 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
     mis, f_mis = missing_check(missing_all, opts)
     asy, f_asy = asymmetry_check(scales_all, opts)
     rig, f_rig = rigidity_check(rigid_all, opts)
+    ike, f_ike = ik_event_check(cat(ev), opts)
     methods = joint_centre_methods(joints_all)
+    clinical, f_clin = clinical_checks(cat(cl), opts)
     f_find = finding_flags(findings)
-    parts = [x for x in (failed_flags(sessions), f_find, f_off, f_rig, f_res, f_ik, f_mis, f_asy) if len(x)]
+    parts = [
+        x
+        for x in (failed_flags(sessions), f_find, f_off, f_rig, f_res, f_ik, f_ike, f_mis, f_asy, f_clin)
+        if len(x)
+    ]
     flags = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=FLAG_COLUMNS)
     if len(flags):
         flags["_o"] = flags["check"].map({c: i for i, c in enumerate(_CHECK_ORDER)})
@@ -304,8 +346,10 @@ def compute_qc(out_dir: str | Path, options: QCOptions = QCOptions()) -> QCResul
         "missing": mis,
         "asymmetry": asy,
         "moved_markers": rig,
+        "ik_events": ike,
         "joint_centre_methods": methods,
         "lab_frames": pd.DataFrame(frames, columns=LAB_FRAME_COLUMNS),
+        **clinical,
     }
     return QCResult(tables, run)
 

@@ -582,7 +582,7 @@ def attach_markers(
     keys: dict[tuple[int, str], int] = {}
     for recs in records:
         for a in recs:
-            if a.attached and a.segment is not None:
+            if a.segment is not None:
                 keys.setdefault((a.column, a.segment), len(keys))
     A, M = len(keys), len(model.markers)
     dt = mean.dtype
@@ -593,7 +593,7 @@ def attach_markers(
     first: dict[int, tuple[int, str]] = {}
     for s, recs in enumerate(records):
         for a in recs:
-            if not a.attached or a.segment is None:
+            if a.segment is None:
                 continue
             i = keys[(a.column, a.segment)]
             g = seg_ix[a.segment]

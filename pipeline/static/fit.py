@@ -183,5 +183,9 @@ def _fit_group(pr: Pruned, targets, observed, scale, weights, free, max_iteratio
         active=free[:, cs],
         coordinate_tasks=tasks,
         subject_names=names,
-        options=IKOptions(max_iterations=max_iterations),
+        # sparse_start off: critical markers leave rotations held only by the weak pose prior
+        # (module docstring), so LM stops where its tolerances are met along them and the
+        # result follows its start; the static fit keeps the start values it was validated
+        # with (sparse starts here not yet measured against the static truth)
+        options=IKOptions(max_iterations=max_iterations, sparse_start=False),
     )

@@ -80,9 +80,8 @@ class StaticOptions(
     max_fit_rms: float = setting(0.02, "warn when the static fit's marker RMS exceeds this (m)", gt=0.0)
     attach_markers: bool = setting(
         True,
-        "attach the static's markers the model does not know (clusters, wands, a lab's own markers) to the "
-        "segment the fitted static pose and their rigidity over the motion trials name, and use them in IK "
-        "(a departure from SIMM, where the user adds them by hand: docs/algorithms.md, Attached markers)",
+        "attach the static's markers the model does not know (clusters, a lab's own markers) to a "
+        "segment and use them in IK (a departure from SIMM, docs/algorithms.md)",
     )
     attached_weight: float = setting(
         1.0,
@@ -91,12 +90,12 @@ class StaticOptions(
     )
     attach_max_distance: float = setting(
         0.25,
-        "not attached: a marker farther than this (m) from every segment's bone at the fitted static pose",
+        "a marker farther than this (m) from every segment's bone at the fitted static pose is not attached",
         gt=0.0,
     )
     attach_max_rigidity: float = setting(
         0.01,
-        "a marker whose distances to a segment's markers spread more than this (m, robust SD over the motion "
-        "trials) moves against that segment",
+        "a marker whose distances to a segment's markers spread more than this (m, robust SD over the "
+        "motion trials) moves against that segment",
         gt=0.0,
     )
