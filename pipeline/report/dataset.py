@@ -96,6 +96,8 @@ UNITS: dict[str, dict[str, str]] = {
         "init_disagreements": _COUNT,
         "iterations_mean": _COUNT,
         "rejected_samples": _COUNT,  # the robust IK's (docs/ik.md); *_frames by pattern
+        "stalled": _COUNT,
+        "frames_with_rejections": _COUNT,
         "status": "",
         "error": "",
     },
@@ -135,6 +137,7 @@ UNITS: dict[str, dict[str, str]] = {
     "qc_asymmetry": {"right": _COUNT, "left": _COUNT, "asymmetry": _COUNT},
     "qc_joint_centre_methods": {"sessions": _COUNT},
     "qc_moved_markers": {"pairs": _COUNT, "changed_pairs": _COUNT},
+    "qc_ik_events": {"first_frame": "", "last_frame": "", "frames": _COUNT, "fraction": _COUNT},
     # the clinical QC tables (report/qc_checks.py; docs/reports.md)
     "qc_knee_crosstalk": {"cycles": _COUNT, "r2": _COUNT, "slope": "deg/deg"},
     "qc_static_pose": {"value": "see column unit", "threshold": "see column unit"},
@@ -224,7 +227,18 @@ def _column(col: pd.Series) -> pa.Array:
 #: trials all ran, ``stem`` of one whose trials all failed): typed from this list, not from
 #: the values, so every partition of a table has one schema
 TEXT_COLUMNS: dict[str, frozenset[str]] = {
-    "trials": frozenset({"trial", "file", "stem", "status", "error"}),
+    "trials": frozenset(
+        {
+            "trial",
+            "file",
+            "stem",
+            "status",
+            "error",
+            "rejected_markers",
+            "label_swaps",
+            "coordinates_at_bound",
+        }
+    ),
     "markers": frozenset({"attach_how"}),
 }
 
@@ -235,7 +249,8 @@ def to_arrow(table: str, df: pd.DataFrame, extra_units: Mapping[str, str] | None
     text = TEXT_COLUMNS.get(table, frozenset())
     arrays, fields = [], []
     for c in df.columns:
-        arr = pa.array([_text(v) for v in df[c]], type=pa.string()) if c in text else _column(df[c])
+        # an empty text cell is null, as the CSV (which cannot tell "" from missing) reads it back
+        arr = pa.array([_text(v) or None for v in df[c]], type=pa.string()) if c in text else _column(df[c])
         arrays.append(arr)
         fields.append(pa.field(str(c), arr.type, metadata={"unit": units[str(c)]}))
     schema = pa.schema(fields, metadata=table_metadata(table, units, __version__))

@@ -81,8 +81,13 @@ _FRAME_COUNTS = (
     "converged",
     "max_iterations",
     "too_few_markers",
+    "stalled",
     "unobservable_coordinate_frames",
     "init_disagreements",
+    "rejected_samples",
+    "frames_with_rejections",
+    "label_swap_frames",
+    "flip_frames",
 )
 
 
