@@ -39,7 +39,7 @@ lint: $(TSTAMP)
 	$(BIN)/mypy pipeline
 
 test: lint
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=25 tests
 
 bench: $(BSTAMP)
 	$(BIN)/python -m benchmarks

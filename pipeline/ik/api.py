@@ -888,10 +888,26 @@ def _swap_pass(p: _IKProblem, sol: _Solutions) -> None:
     for cr, _, t in tests:
         c = torch.where(t.found, t.cost, torch.full_like(t.cost, float("inf")))
         best_tc[cr] = torch.minimum(best_tc[cr], c)
-    n_found = 0
-    for cr, cp, t in tests:
+    picked = []
+    for cr, _, t in tests:
         f = t.found & (t.cost <= best_tc[cr])
         best_tc[cr[f]] = -1.0  # taken: a tie in a later test does not apply twice
+        picked.append(f)
+    # a labelling error holds until the tracker loses a marker: an "exchange" found in fewer
+    # than swap_min_frames frames of a trial is a pose the labels merely fit better (a joint
+    # at its bound, neighbouring markers); the robust rejection deals with those frames
+    frames_of: dict[tuple[int, int, int], int] = {}
+    for (cr, cp, _), f in zip(tests, picked):
+        for key in torch.stack([cr[f] // p.F, cp[f, 0], cp[f, 1]], 1).tolist():
+            frames_of[tuple(key)] = frames_of.get(tuple(key), 0) + 1
+    n_found = 0
+    for (cr, cp, t), f in zip(tests, picked):
+        if not bool(f.any()):
+            continue
+        n_of = torch.tensor(
+            [frames_of.get((int(r // p.F), int(x), int(y)), 0) for r, (x, y) in zip(cr.tolist(), cp.tolist())]
+        )
+        f = f & (n_of >= p.options.swap_min_frames)
         if not bool(f.any()):
             continue
         f_rows, f_pr = cr[f], cp[f]

@@ -167,6 +167,12 @@ class IKOptions(Options, section="ik", doc="Marker inverse kinematics of the mot
     swap_min_mm: float = setting(
         30.0, "a label swap is tested where both markers are at least this far from the model (mm)", gt=0.0
     )
+    swap_min_frames: int = setting(
+        5,
+        "a label swap is kept only when found in at least this many frames of a trial (a labelling error "
+        "lasts; a frame or two that fit better exchanged are left to the outlier rejection)",
+        ge=1,
+    )
     flips: bool = setting(
         True,
         "unwrap periodic coordinates; re-solve frames whose joint angles jump by more than jump_deg "

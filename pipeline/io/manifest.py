@@ -141,10 +141,22 @@ class Manifest:
         """Append one record (flushed and fsynced: it is what a resume trusts)."""
         line = json.dumps(_jsonable(record), separators=(",", ":")) + "\n"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
+        data = line.encode("utf-8")
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            end = os.lseek(fd, 0, os.SEEK_END)
+            try:
+                done = 0
+                while done < len(data):  # unbuffered: nothing is left to flush at close
+                    done += os.write(fd, data[done:])
+                os.fsync(fd)
+            except OSError:
+                # a full disk writes part of the line: cut it off, so that the manifest
+                # stays whole records (the caller reports the failure)
+                os.ftruncate(fd, end)
+                raise
+        finally:
+            os.close(fd)
         if record["kind"] == "session":
             self.sessions[record["session"]] = record
         else:

@@ -913,7 +913,7 @@ def ik_event_check(events: pd.DataFrame, opts: QCOptions):
     e["flagged"] = (
         ((kind == "marker_outlier") & (e["fraction"] > opts.max_rejected_fraction))
         | (kind == "label_swap")
-        | (kind == "flip")
+        | ((kind == "flip") & ~fixed)  # a re-solved flip needs no check: ik_events only
         | ((kind == "coordinate_at_bound") & (e["fraction"] > opts.max_at_bound_fraction))
     )
     rows = []
@@ -982,17 +982,13 @@ def ik_event_check(events: pd.DataFrame, opts: QCOptions):
             rows.append(
                 {
                     **base,
-                    "severity": "info" if fx else "warning",
                     "check": "ik_flip",
                     "marker": None,
                     "value": float(r.frames),
                     "unit": "frames",
                     "threshold": np.nan,
                     "message": (
-                        f"{where}: the IK solution flipped in {frames} (t = {r.first_time_s:.3f} s); "
-                        "those frames were re-solved from their neighbours."
-                        if fx
-                        else f"{where}: joint angles jump between frames in {frames} "
+                        f"{where}: joint angles jump between frames in {frames} "
                         f"(t = {r.first_time_s:.3f} s). Check the markers there (swapped or misplaced "
                         "labels, a segment with too few markers)."
                     ),
